@@ -1,0 +1,104 @@
+"""What every campaign item is given and what it returns.
+
+An item is a module in `tools/campaign/` exposing `ITEM = CampaignItem(...)`. Its `run(ctx)`
+runs lockstep sessions through `ctx.session(...)` (each leaves an ordinary run directory
+under the campaign's output directory, so every number can be traced to a run) and returns
+an `ItemResult`: metrics with units, verdicts with their limits, and plots it wrote.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tools.rundir import Table, read_csv, read_summary
+from tools.session import RunOptions
+from tools.session import run as run_session
+
+
+@dataclass(frozen=True)
+class Metric:
+    value: float | str
+    unit: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        v = self.value
+        if isinstance(v, float) and not math.isfinite(v):
+            v = str(v)  # JSON has no inf/nan; say it in words rather than write a bad file
+        return {"value": v, "unit": self.unit}
+
+
+@dataclass(frozen=True)
+class Verdict:
+    name: str
+    passed: bool
+    detail: str  # what was compared with what, e.g. "YRR(1.0 s) 0.21 <= 0.35"
+
+    def to_json(self) -> dict[str, Any]:
+        return {"name": self.name, "pass": self.passed, "detail": self.detail}
+
+
+@dataclass
+class ItemResult:
+    key: str
+    title: str
+    metrics: dict[str, Metric] = field(default_factory=dict)
+    verdicts: list[Verdict] = field(default_factory=list)
+    plots: list[Path] = field(default_factory=list)  # relative to the campaign directory
+    runs: list[Path] = field(default_factory=list)   # run directories, relative likewise
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool:
+        return all(v.passed for v in self.verdicts)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "key": self.key, "title": self.title, "pass": self.passed,
+            "metrics": {k: m.to_json() for k, m in self.metrics.items()},
+            "verdicts": [v.to_json() for v in self.verdicts],
+            "plots": [str(p) for p in self.plots], "runs": [str(p) for p in self.runs],
+            "notes": list(self.notes),
+        }
+
+
+@dataclass(frozen=True)
+class SessionOutcome:
+    out: Path                 # the run directory
+    summary: dict[str, Any]   # its summary.json
+
+    def truth(self, every: int = 1) -> Table:
+        return read_csv(self.out / "truth.csv", every=every)
+
+    def ecu(self) -> Table:
+        return read_csv(self.out / "ecu.csv", text_columns=frozenset({"mode"}))
+
+
+@dataclass(frozen=True)
+class CampaignContext:
+    out_dir: Path                    # the campaign directory
+    quick: bool                      # the CI form: fewer/shorter runs, same checks
+    say: Callable[[str], None] = print
+
+    def session(self, name: str, scenario: str, **options: Any) -> SessionOutcome:
+        """Run one lockstep session into `out_dir/runs/NAME` (options: RunOptions fields,
+        e.g. dyc="immc", allocation="kkt", mu=0.5, sets=("amplitude_deg=270",))."""
+        out = self.out_dir / "runs" / name
+        opts = RunOptions(scenario=scenario, bus="lockstep", out=out, **options)
+        path, _ = run_session(opts, say=lambda _line: None)
+        return SessionOutcome(path, read_summary(path / "summary.json"))
+
+    def plot_path(self, name: str) -> Path:
+        """Where an item saves plot NAME.png (created directory); store it relative."""
+        d = self.out_dir / "plots"
+        d.mkdir(parents=True, exist_ok=True)
+        return d / f"{name}.png"
+
+
+@dataclass(frozen=True)
+class CampaignItem:
+    key: str                                   # e.g. "fmvss126"
+    title: str
+    run: Callable[[CampaignContext], ItemResult]
