@@ -61,8 +61,16 @@ def fine_timer_slack() -> None:
         ctypes.CDLL(None, use_errno=True).prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK, ns
 
 
-def listen(channel: str, frames: int, idle_s: float) -> None:
+def real_time(priority: int) -> None:
+    """SCHED_FIFO at `priority` (0: leave the default policy), as `ddev-hil plant`/`ecu`
+    run their processes when permitted (dbc/runtime/realtime.py)."""
+    if priority:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+
+
+def listen(channel: str, frames: int, idle_s: float, priority: int = 0) -> None:
     """Listener process: receive until `frames` arrived or nothing came for idle_s."""
+    real_time(priority)
     bus = can.Bus(interface="embedded", channel=channel, ignore_config=True)
     print("ready", flush=True)
     expected = 0
@@ -90,6 +98,7 @@ def listen(channel: str, frames: int, idle_s: float) -> None:
         lost += frames - expected  # frames at the end that never came
         dropped = bus.dropped_frames
         cpu_s = time.process_time() - cpu0
+        sleeps = getattr(bus, "_sleep_gen", 0)  # sleep announcements: wake-up cycles
     finally:
         bus.shutdown()
     lat_us.sort()
@@ -97,6 +106,7 @@ def listen(channel: str, frames: int, idle_s: float) -> None:
         "got": got, "lost": lost, "reordered": reordered, "dropped_counted": dropped,
         "rx_rate": got / (last - first) if last > first else 0.0, "lat_us": lat_us,
         "cpu_us_per_frame": cpu_s / got * 1e6 if got else 0.0,
+        "frames_per_sleep": got / sleeps if sleeps else 0.0,
     }), flush=True)
 
 
@@ -202,10 +212,12 @@ def run_raw(kind: str, listeners: int, frames: int) -> dict:
             "rx_cpu_us": [r["cpu_us_per_frame"] for r in results]}
 
 
-def run(channel: str, listeners: int, frames: int, rate: float | None, burst: int) -> dict:
+def run(channel: str, listeners: int, frames: int, rate: float | None, burst: int,
+        priority: int = 0) -> dict:
     procs = [
         subprocess.Popen(
-            [sys.executable, __file__, "--listen", channel, "--frames", str(frames)],
+            [sys.executable, __file__, "--listen", channel, "--frames", str(frames),
+             "--rt-priority", str(priority)],
             stdout=subprocess.PIPE, text=True,
         )
         for _ in range(listeners)
@@ -249,6 +261,7 @@ def run(channel: str, listeners: int, frames: int, rate: float | None, burst: in
         "send_rate": frames / send_s,
         "send_cpu_us": send_cpu_s / frames * 1e6,
         "rx_cpu_us": [r["cpu_us_per_frame"] for r in results],
+        "per_sleep": [r["frames_per_sleep"] for r in results],
         "rx_rates": [r["rx_rate"] for r in results],
         "lost": [r["lost"] for r in results],
         "reordered": [r["reordered"] for r in results],
@@ -270,9 +283,13 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=40_000.0, help="paced rate, frames/s")
     ap.add_argument("--burst", type=int, default=4, help="frames per paced burst")
     ap.add_argument("--listeners", default="1,4")
+    ap.add_argument("--rt-priority", type=int, default=0, metavar="P",
+                    help="run sender and listeners SCHED_FIFO at priority P (root), as the "
+                         "rig's plant and ECU processes do; 0 (default) = normal policy")
+    ap.add_argument("--paced-only", action="store_true", help="skip the flood runs")
     args = ap.parse_args()
     if args.listen:
-        listen(args.listen, args.frames, idle_s=2.0)
+        listen(args.listen, args.frames, idle_s=2.0, priority=args.rt_priority)
         return
     if args.raw_listen:
         raw_listen(args.raw_listen[0], args.raw_listen[1], args.frames, idle_s=2.0)
@@ -292,24 +309,30 @@ def main() -> None:
 
 def bench(args: argparse.Namespace) -> None:
     channel = f"bench{os.getpid()}"
+    real_time(args.rt_priority)
+    if args.rt_priority:
+        print(f"policy: sender and listeners SCHED_FIFO priority {args.rt_priority}")
     for k in (int(x) for x in args.listeners.split(",")):
-        flood = run(channel, k, args.frames, None, 1)
-        print(
-            f"flood  {k} listener(s), {args.frames} frames: send {flood['send_rate']:,.0f}/s, "
-            f"received {', '.join(f'{r:,.0f}' for r in flood['rx_rates'])} /s; "
-            f"lost {flood['lost']} (counted drops {flood['dropped_counted']}), "
-            f"reordered {flood['reordered']}; CPU per frame: sender "
-            f"{flood['send_cpu_us']:.1f} µs, listeners "
-            f"{', '.join(f'{c:.1f}' for c in flood['rx_cpu_us'])} µs"
-        )
-        paced = run(channel, k, args.frames, args.rate, args.burst)
+        flood = None if args.paced_only else run(channel, k, args.frames, None, 1,
+                                                 args.rt_priority)
+        if flood is not None:
+            print(
+                f"flood  {k} listener(s), {args.frames} frames: send {flood['send_rate']:,.0f}/s, "
+                f"received {', '.join(f'{r:,.0f}' for r in flood['rx_rates'])} /s; "
+                f"lost {flood['lost']} (counted drops {flood['dropped_counted']}), "
+                f"reordered {flood['reordered']}; CPU per frame: sender "
+                f"{flood['send_cpu_us']:.1f} µs, listeners "
+                f"{', '.join(f'{c:.1f}' for c in flood['rx_cpu_us'])} µs"
+            )
+        paced = run(channel, k, args.frames, args.rate, args.burst, args.rt_priority)
         print(
             f"paced  {k} listener(s), {args.frames} frames at {args.rate:,.0f}/s "
             f"(bursts of {args.burst}; achieved {paced['send_rate']:,.0f}/s): latency "
             f"p50 {paced['p50']:.0f} µs, p99 {paced['p99']:.0f} µs, max {paced['max']:.0f} µs; "
             f"lost {paced['lost']}, reordered {paced['reordered']}; CPU per frame: sender "
             f"{paced['send_cpu_us']:.1f} µs, listeners "
-            f"{', '.join(f'{c:.1f}' for c in paced['rx_cpu_us'])} µs"
+            f"{', '.join(f'{c:.1f}' for c in paced['rx_cpu_us'])} µs; frames per listener "
+            f"sleep {', '.join(f'{c:.1f}' for c in paced['per_sleep'])}"
         )
         for kind in ("dgram", "stream") if args.designs else ():
             alt = run_raw(kind, k, args.frames)
