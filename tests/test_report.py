@@ -200,18 +200,16 @@ class _Chromium:
         os.close(self._from_child)
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (CI: apt-get update && "
-                    "apt-get install -y chromium)")
-def test_report_page_shows_all_plots_in_headless_chromium(report_run: tuple[Path, Report],
-                                                          tmp_path: Path) -> None:
-    run_dir = report_run[0]
-    browser = _Chromium(tmp_path / "profile")
+def page_images(page: Path, profile: Path) -> tuple[list[list[Any]], dict[str, Any]]:
+    """Load PAGE in headless Chromium: [src, complete, naturalWidth, naturalHeight] of every
+    image, and a full-page screenshot (DevTools result with base64 `data`)."""
+    browser = _Chromium(profile)
     try:
         target = browser.call("Target.createTarget", url="about:blank")["targetId"]
         session = browser.call("Target.attachToTarget", targetId=target,
                                flatten=True)["sessionId"]
         browser.call("Page.enable", session)
-        browser.call("Page.navigate", session, url=(run_dir / "report.html").as_uri())
+        browser.call("Page.navigate", session, url=page.as_uri())
         browser.wait_event("Page.loadEventFired")
         result = browser.call(
             "Runtime.evaluate", session, returnByValue=True,
@@ -222,6 +220,15 @@ def test_report_page_shows_all_plots_in_headless_chromium(report_run: tuple[Path
                             captureBeyondViewport=True)
     finally:
         browser.close()
+    return images, shot
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (CI: apt-get update && "
+                    "apt-get install -y chromium)")
+def test_report_page_shows_all_plots_in_headless_chromium(report_run: tuple[Path, Report],
+                                                          tmp_path: Path) -> None:
+    run_dir = report_run[0]
+    images, shot = page_images(run_dir / "report.html", tmp_path / "profile")
     assert len(images) == len(PLOTS)
     for src, complete, width, height in images:
         assert complete and width == 800 and height in (480, 640), (src, width, height)

@@ -59,6 +59,7 @@ class RunOptions:
     sets: tuple[str, ...] = ()
     time_scale: float = 1.0
     out: Path | None = None
+    report: bool = True   # False: no plots/report.html (the campaign draws its own)
 
 
 @dataclass
@@ -414,6 +415,8 @@ def finish(prep: Prepared, run: RunWriter, result: dict[str, Any],
         **result,
     }
     summary = run.finish(_finite(fields), complete=completed, reason=reason)
+    if not prep.options.report:
+        return summary
     try:
         from tools.report import make_report
         make_report(out)

@@ -8,6 +8,7 @@ an `ItemResult`: metrics with units, verdicts with their limits, and plots it wr
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,8 +25,9 @@ class Metric:
     unit: str = ""
 
     def to_json(self) -> dict[str, Any]:
-        v = self.value
-        if isinstance(v, float) and not math.isfinite(v):
+        # numpy scalars become plain numbers (json cannot write them)
+        v = self.value if isinstance(self.value, str) else float(self.value)
+        if not math.isfinite(v if isinstance(v, float) else 0.0):
             v = str(v)  # JSON has no inf/nan; say it in words rather than write a bad file
         return {"value": v, "unit": self.unit}
 
@@ -37,7 +39,7 @@ class Verdict:
     detail: str  # what was compared with what, e.g. "YRR(1.0 s) 0.21 <= 0.35"
 
     def to_json(self) -> dict[str, Any]:
-        return {"name": self.name, "pass": self.passed, "detail": self.detail}
+        return {"name": self.name, "pass": bool(self.passed), "detail": self.detail}
 
 
 @dataclass
@@ -52,7 +54,7 @@ class ItemResult:
 
     @property
     def passed(self) -> bool:
-        return all(v.passed for v in self.verdicts)
+        return all(bool(v.passed) for v in self.verdicts)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -81,14 +83,36 @@ class CampaignContext:
     out_dir: Path                    # the campaign directory
     quick: bool                      # the CI form: fewer/shorter runs, same checks
     say: Callable[[str], None] = print
+    # Per-run plots + report.html cost about as much as the lockstep run itself (measured:
+    # 4.5 s of matplotlib for a 4 s step steer on the shared box); items draw their own.
+    run_reports: bool = False
+    on_session: Callable[[str, float], None] | None = None   # (name, wall s) after each run
+    # Identical requests (scenario + options) share one run: e.g. the DYC item's IMMC/KKT
+    # sine-with-dwell is the allocation item's KKT run.
+    _cache: dict[tuple[Any, ...], SessionOutcome] = field(default_factory=dict, repr=False,
+                                                         compare=False)
 
     def session(self, name: str, scenario: str, **options: Any) -> SessionOutcome:
         """Run one lockstep session into `out_dir/runs/NAME` (options: RunOptions fields,
-        e.g. dyc="immc", allocation="kkt", mu=0.5, sets=("amplitude_deg=270",))."""
+        e.g. dyc="immc", allocation="kkt", mu=0.5, sets=("amplitude_deg=270",)).
+        A request identical to an earlier one returns that run (its directory name)."""
+        key = (scenario, tuple(sorted((k, repr(v)) for k, v in options.items())))
+        if key in self._cache:
+            return self._cache[key]
         out = self.out_dir / "runs" / name
+        options.setdefault("report", self.run_reports)
         opts = RunOptions(scenario=scenario, bus="lockstep", out=out, **options)
+        t0 = time.monotonic()
         path, _ = run_session(opts, say=lambda _line: None)
-        return SessionOutcome(path, read_summary(path / "summary.json"))
+        outcome = SessionOutcome(path, read_summary(path / "summary.json"))
+        self._cache[key] = outcome
+        if self.on_session is not None:
+            self.on_session(name, time.monotonic() - t0)
+        return outcome
+
+    def rel(self, path: Path) -> Path:
+        """PATH relative to the campaign directory (what ItemResult stores)."""
+        return path.relative_to(self.out_dir)
 
     def plot_path(self, name: str) -> Path:
         """Where an item saves plot NAME.png (created directory); store it relative."""
@@ -102,3 +126,5 @@ class CampaignItem:
     key: str                                   # e.g. "fmvss126"
     title: str
     run: Callable[[CampaignContext], ItemResult]
+    # Sessions the item will run (quick -> count), for the progress bar's ETA; optional.
+    planned_sessions: Callable[[bool], int] | None = None
