@@ -108,6 +108,14 @@ def run(ctx: CampaignContext) -> ItemResult:
     if len(linear) >= 2:
         slope, icpt = np.polyfit([r[4] for r in linear], [r[7] for r in linear], 1)
         res.metrics["small_signal_gain_error"] = m(100.0 * icpt, "%")
+        # the same as a stability factor: K = (v/(L G) - 1)/v^2 with G the small-signal gain
+        v = float(np.mean([r[1] for r in linear]))
+        g2, _ = steady_state_gains(veh, veh.cf_ref, veh.cr_ref, v)
+        k9 = (v / (veh.wheelbase * g2 * (1.0 + icpt)) - 1.0) / (v * v)
+        res.metrics["stability_factor_9dof"] = m(k9, "s^2/m^2", 6)
+        res.metrics["stability_factor_2dof"] = m(veh.understeer_gradient(veh.cf_ref,
+                                                                         veh.cr_ref),
+                                                 "s^2/m^2", 6)
         res.metrics["gain_error_slope"] = m(100.0 * slope, "% per m/s^2")
         res.verdicts.append(Verdict(
             "linear_range_gain", abs(icpt) <= LINEAR_TOL,
