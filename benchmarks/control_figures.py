@@ -76,23 +76,23 @@ def dyc() -> None:
 
 
 def fastpath() -> None:
-    fp, car = tf.FastPath(tf.VEH, tf.PAR), tf.QuarterCar()
-    slips, _ = tf.drive(fp, car, tf.VEH.motor_peak_torque, 5.0)
+    (fp, t0), car = tf.running(), tf.QuarterCar()
+    slips, _ = tf.drive(fp, t0, car, tf.VEH.motor_peak_torque, 5.0)
     print(f"full-throttle start, mu 0.2 (Burckhardt snow, peak 0.19 at slip 0.06): max slip "
           f"{slips.max():.3f} (bound {tf.PAR.slip_max_traction}); mean acceleration "
           f"{car.v / 5:.2f} m/s^2 = {car.v / 5 / (0.19 * 9.80665):.0%} of the friction limit")
     for bias in (0.03, 0.05, 0.10):
-        fp, car = tf.FastPath(tf.VEH, tf.PAR), tf.QuarterCar()
+        (fp, t0), car = tf.running(), tf.QuarterCar()
         worst = 0.0
         for k in range(5000):
-            now = k * tf.MS
-            out = fp.step(tf.FastInputs((tf.VEH.motor_peak_torque,) * 4, now, (car.w,) * 4,
-                                        car.v * (1 + bias), 0.0), now)
+            now = t0 + k * tf.MS
+            out = fp.step(tf.request(now, tf.VEH.motor_peak_torque), tf.NORMAL, tf.RUN, now,
+                          tf.SlipInputs((car.w,) * 4, car.v * (1 + bias), 0.0))
             car.advance(out.torque_nm[0], 1e-3)
             worst = max(worst, car.slip())
         print(f"same start with vx overestimated by {bias:.0%}: true max slip {worst:.3f}")
-    fp, car = tf.FastPath(tf.VEH, tf.PAR), tf.QuarterCar(v0=20.0)
-    slips, _ = tf.drive(fp, car, -tf.VEH.motor_peak_torque, 3.0)
+    (fp, t0), car = tf.running(), tf.QuarterCar(v0=20.0)
+    slips, _ = tf.drive(fp, t0, car, -tf.VEH.motor_peak_torque, 3.0)
     print(f"full regeneration from 20 m/s, mu 0.2: min slip {slips.min():.3f} (bound "
           f"-{tf.PAR.slip_max_braking}); mean deceleration {(20 - car.v) / 3:.2f} m/s^2 = "
           f"{(20 - car.v) / 3 / (0.19 * 9.80665):.0%} of the friction limit")

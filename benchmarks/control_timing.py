@@ -20,7 +20,9 @@ from ecu.allocation.cta import cta_allocator
 from ecu.control.chain import ChainInputs, ControlChain
 from ecu.control.dyc import DycMode
 from ecu.control.params import load_control, load_vehicle
-from ecu.fastpath import FastInputs, FastPath
+from ecu.fastpath import FastPath, FastPathParams, SlipInputs
+from ecu.modes import DegradedReason, EcuMode, ModeState
+from ecu.tasks_io import ControlOutput
 
 
 def main() -> int:
@@ -31,7 +33,9 @@ def main() -> int:
     f_st, r_st = veh.static_axle_loads()
     fz = (f_st / 2, f_st / 2, r_st / 2, r_st / 2)
     chain = ControlChain(veh, par, DycMode.IMMC, cta_allocator(veh, par.eeta))
-    fast = FastPath(veh, par.fastpath)
+    fast = FastPath(FastPathParams.load(vehicle=veh), 1_000_000, veh)
+    normal = ModeState(EcuMode.NORMAL, DegradedReason.NONE, 0, 0, True, True, True, 1.0)
+    run = (2.0,) * 4  # inverters in RUN
     t_chain = np.empty(args.n)
     t_fast = np.empty(args.n)
     blends = np.empty(args.n)
@@ -51,9 +55,10 @@ def main() -> int:
         blends[k] = out.blend
         ref_yaw = out.reference.yaw_rate
         now = k * 1_000_000
-        fin = FastInputs(out.motor_torque_nm, now, (v / 0.31,) * 4, v, yaw)
+        req = ControlOutput(now, out.motor_torque_nm, (0.0,) * 4, 0, 0, 0)  # type: ignore[arg-type]
+        slip = SlipInputs((v / 0.31,) * 4, v, yaw)
         t0 = time.perf_counter_ns()
-        fast.step(fin, now)
+        fast.step(req, normal, run, now, slip)
         t_fast[k] = time.perf_counter_ns() - t0
     print(f"machine: {platform.node()} {platform.machine()} {os.cpu_count()} CPUs, load avg "
           f"{os.getloadavg()[0]:.2f} (shared box); Python {platform.python_version()}")

@@ -1,26 +1,34 @@
 """Driver-demand baseline controller (`--allocation even --dyc off`): pedals -> wheel torques.
 
-Accelerator: a = (p − deadband)/(100 − deadband) ∈ [0, 1] (p in %) is a fraction of the
-healthy car's capacity 4·T_peak; the total motor-shaft torque demand is
+The pedals are read with the map the driver model uses to set them (dbc.pedalmap, one
+data file dbc/pedal_map.toml for both sides). Accelerator p ∈ [0, 1]: total motor-shaft
+torque demand
 
-    T_drive = min(a · 4·T_peak, C),   C = k_limp · 2·min(n_left, n_right) · T_lim,
+    T_drive = min(PedalMap.drive_torque_nm(p, v) / i_g, C),
+    C       = k_limp · 2·min(n_left, n_right) · T_lim,
     T_lim   = min(T_peak, P_peak/|ω_m| (|ω_m| > ω_min), inverter TrqLimit),
 
 with ω_m the largest valid motor speed, further limited by the BMS discharge power limit
 (T_drive·|ω_m| ≤ P_dis) when the BMS is valid. The split is `yaw_neutral_split`: even over
 four wheels when all are available, yaw-neutral over the rest otherwise (ecu/modes.py).
+The map asks for the healthy car's torque, so the pedal feel does not change with a lost
+wheel; the degraded capacity caps it (and the driver is told).
 
-Brake pedal (b, same deadband form) asks for a deceleration b·a_max, i.e. a total wheel
-braking torque T_b = m·b·a_max·R. It overrides the accelerator above `brake_override`.
-Regeneration takes as much as it can, evenly (same split): T_regen ≤ C (motor side), ≤ the BMS
-charge power limit, faded linearly to zero between `regen_fade_start` and `regen_fade_end`
-vehicle speed (wheel speeds × R). Friction brakes get the rest, `brake_front_share` to the
-front axle, equal left/right (yaw-neutral). Without friction brakes (EMB lost) only
-regeneration brakes and the output says `torque_limited`.
+Brake pedal b: total wheel braking torque T_b = PedalMap.brake_torque_nm(b). It overrides
+the accelerator above `brake_override`. Regeneration takes as much as it can, evenly (same
+split): T_regen ≤ C (motor side), ≤ the BMS charge power limit, faded linearly to zero
+between `regen_fade_start` and `regen_fade_end` vehicle speed (wheel speeds × R). Friction
+brakes get the rest, `brake_front_share` to the front axle, equal left/right (yaw-neutral).
+Without friction brakes (EMB lost) only regeneration brakes and the output says
+`torque_limited`.
 
-Speed for the fade and the power limits: mean of the valid wheel speeds × R, else the mean
-valid motor speed / i_g × R. The baseline has no estimator: it publishes that speed as
-`vx_est`, the IMU yaw rate as `yaw_rate_est`, and NaN for what it does not compute.
+Speed for the map, the fade and the power limits: mean of the valid wheel speeds × R, else
+the mean valid motor speed / i_g × R. The baseline has no estimator: it publishes that speed
+as `vx_est`, the IMU yaw rate as `yaw_rate_est`, and NaN for what it does not compute.
+
+Calibration: `ecu/params/ecu_node.toml` [baseline], the car from
+`ecu.control.params.load_vehicle()` (the ECU's one loader of vehicle_nominal.toml), the
+pedal map from `dbc.pedalmap.load_pedal_map()`.
 """
 
 from __future__ import annotations
@@ -31,29 +39,21 @@ from pathlib import Path
 
 from dbc.errors import ConfigError
 from dbc.paramfile import Spec, load_params
+from dbc.pedalmap import PEDAL_MAP_FILE, PedalMap, load_pedal_map
+from ecu.control.params import VEHICLE_FILE, load_vehicle
+from ecu.fastpath import NODE_PARAMS
 from ecu.modes import yaw_neutral_capacity, yaw_neutral_split
 from ecu.tasks_io import ControlInputs, ControlOutput, Diagnostics
 
 __all__ = ["BaselineParams", "DriverDemandController"]
 
-_HERE = Path(__file__).resolve().parent
-NODE_PARAMS = _HERE / "params" / "ecu_node.toml"
-VEHICLE_PARAMS = _HERE / "params" / "vehicle_nominal.toml"
-G = 9.80665
-
 _SPECS = (
-    Spec("accel_deadband", "%", 0.0, 20.0),
-    Spec("brake_deadband", "%", 0.0, 20.0),
     Spec("brake_override", "%", 0.0, 50.0),
-    Spec("max_decel", "m/s^2", 1.0, 15.0),
     Spec("brake_front_share", "1", 0.0, 1.0),
     Spec("regen_fade_start", "m/s", 0.0, 30.0),
     Spec("regen_fade_end", "m/s", 0.0, 30.0),
     Spec("min_power_speed", "rad/s", 0.1, 100.0),
 )
-_VEHICLE = (Spec("mass", "kg", 500.0, 5000.0), Spec("wheel_radius", "m", 0.15, 0.6))
-_MOTOR = (Spec("reduction_ratio", "1", 1.0, 20.0), Spec("peak_torque", "N*m", 1.0, 1000.0),
-          Spec("peak_power", "W", 100.0, 1e6))
 
 DYC_OFF = 0
 ALLOC_EQUAL_SPLIT = 0
@@ -62,49 +62,29 @@ ALLOC_RECONFIGURED = 3
 
 @dataclass(frozen=True)
 class BaselineParams:
-    accel_deadband_pct: float
-    brake_deadband_pct: float
     brake_override_pct: float
-    max_decel_mps2: float
     brake_front_share: float
     regen_fade_start_mps: float
     regen_fade_end_mps: float
     min_power_speed_radps: float
-    mass_kg: float
     wheel_radius_m: float
     gear_ratio: float
     motor_peak_torque_nm: float
     motor_peak_power_w: float
+    pedals: PedalMap
 
     @classmethod
-    def load(cls, node_path: Path = NODE_PARAMS,
-             vehicle_path: Path = VEHICLE_PARAMS) -> BaselineParams:
+    def load(cls, node_path: Path = NODE_PARAMS, vehicle_path: Path = VEHICLE_FILE,
+             pedal_path: Path = PEDAL_MAP_FILE) -> BaselineParams:
         b = load_params(node_path, _SPECS, "baseline")
-        v = _load_subset(vehicle_path, "vehicle", _VEHICLE)
-        m = _load_subset(vehicle_path, "motor", _MOTOR)
+        veh = load_vehicle(vehicle_path)
         if b["regen_fade_end"] > b["regen_fade_start"]:
             raise ConfigError(f"{node_path} [baseline]: regen_fade_end {b['regen_fade_end']:g} "
                               f"m/s must not exceed regen_fade_start {b['regen_fade_start']:g}")
-        return cls(b["accel_deadband"], b["brake_deadband"], b["brake_override"],
-                   b["max_decel"], b["brake_front_share"], b["regen_fade_start"],
-                   b["regen_fade_end"], b["min_power_speed"], v["mass"], v["wheel_radius"],
-                   m["reduction_ratio"], m["peak_torque"], m["peak_power"])
-
-
-def _load_subset(path: Path, section: str, specs: tuple[Spec, ...]) -> dict[str, float]:
-    """The named keys of a shared calibration section (others belong to other modules)."""
-    from dbc.paramfile import parse_entries, read_toml
-
-    data = read_toml(path).get(section)
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: missing section [{section}]")
-    names = {s.name for s in specs}
-    return parse_entries({k: val for k, val in data.items() if k in names}, specs,
-                         f"{path} [{section}]")
-
-
-def _pedal(p_pct: float, deadband_pct: float) -> float:
-    return min(1.0, max(0.0, (p_pct - deadband_pct) / (100.0 - deadband_pct)))
+        return cls(b["brake_override"], b["brake_front_share"], b["regen_fade_start"],
+                   b["regen_fade_end"], b["min_power_speed"], veh.wheel_radius,
+                   veh.reduction_ratio, veh.motor_peak_torque, veh.motor_peak_power,
+                   load_pedal_map(veh.wheel_radius, pedal_path))
 
 
 def _mean_finite(values: tuple[float, ...], valid: tuple[bool, ...] | None = None) -> float:
@@ -164,12 +144,10 @@ class DriverDemandController:
                                              mz_request_nm=0.0))
         lim, omega = self.per_wheel_limit_nm(u)
         capacity = yaw_neutral_capacity(lim, mask) * u.torque_factor
-        accel = _pedal(100.0 * u.accel_pedal, p.accel_deadband_pct)
-        brake = _pedal(100.0 * u.brake_pedal, p.brake_deadband_pct)
         limited = False
         brakes: tuple[float, float, float, float] = zero
         if 100.0 * u.brake_pedal > p.brake_override_pct:
-            wheel_brake = p.mass_kg * brake * p.max_decel_mps2 * p.wheel_radius_m
+            wheel_brake = p.pedals.brake_torque_nm(u.brake_pedal)
             regen_cap = capacity
             if u.bms_valid and omega > p.min_power_speed_radps:
                 regen_cap = min(regen_cap, u.charge_power_limit_w / omega)
@@ -185,9 +163,9 @@ class DriverDemandController:
             total_motor = -regen_motor
             fx = -wheel_brake / p.wheel_radius_m
         else:
-            # The pedal asks for a fraction of the healthy car's capacity, so its feel does not
-            # change with a lost wheel; the degraded capacity caps it (and the driver is told).
-            demand = accel * yaw_neutral_capacity(p.motor_peak_torque_nm, 0)
+            # The map asks for the healthy car's torque, so the pedal feel does not change
+            # with a lost wheel; the degraded capacity caps it (and the driver is told).
+            demand = p.pedals.drive_torque_nm(u.accel_pedal, v) / p.gear_ratio
             total_motor = min(demand, capacity)
             if u.bms_valid and omega > p.min_power_speed_radps:
                 total_motor = min(total_motor, u.discharge_power_limit_w / omega)

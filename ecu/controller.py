@@ -21,8 +21,11 @@ When supervision does not allow DYC (`dyc_allowed` False), the baseline output i
 unchanged (yaw-neutral split) and only the estimates are published: the chain is not
 stepped, so its reference lag restarts from its last state when DYC is allowed again.
 
-Allocation mapping (`--allocation`): `kkt` = stability allocation always (blend held at 1),
-`eeta` / `cta` / `even` = that energy allocator with the chain's arbitration to KKT.
+Allocation mapping (`--allocation`): `kkt` = stability allocation always (blend held at 1)
+by the KKT global method; `as` = the same with Härkegård's active-set WLS
+(ecu.allocation.active_set, warm-started from its previous solution); `eeta` / `cta` /
+`even` = that energy allocator with the chain's arbitration to KKT. With `--dyc off` the
+DYC requests M_z = 0, so `kkt`/`as` distribute the driver's F_x by minimum tyre workload.
 """
 
 from __future__ import annotations
@@ -31,11 +34,17 @@ import math
 from pathlib import Path
 
 from dbc.errors import ConfigError
+from ecu.allocation.active_set import ActiveSetAllocator
 from ecu.allocation.cta import cta_allocator, even_allocator
 from ecu.allocation.eeta import EetaAllocator, load_traction_table
 from ecu.baseline import BaselineParams, DriverDemandController
 from ecu.control.arbitration import Arbiter, ArbitrationInputs
-from ecu.control.chain import ChainInputs, ControlChain, LongitudinalAllocator
+from ecu.control.chain import (
+    ChainInputs,
+    ControlChain,
+    LongitudinalAllocator,
+    StabilityAllocator,
+)
 from ecu.control.dyc import DycMode
 from ecu.control.params import ControlParams, VehicleCalib, load_control, load_vehicle
 from ecu.estimation.estimator import Estimator
@@ -49,18 +58,19 @@ __all__ = ["ALLOCATIONS", "DYC_MODES", "FRICTION_MODEL_FILE", "EstimatingControl
 
 FRICTION_MODEL_FILE = Path(__file__).resolve().parent / "data" / "grnn_pac2002_v1.npz"
 DYC_MODES = ("off", "csmc", "asmc", "immc")
-ALLOCATIONS = ("kkt", "eeta", "cta", "even")
+ALLOCATIONS = ("kkt", "as", "eeta", "cta", "even")
+STABILITY_ONLY = ("kkt", "as")  # blend held at 1
 
 # DBC value tables DycMode / AllocMode (dbc/ddev.dbc, message 352).
 _DYC_VALUE = {DycMode.OFF: 0, DycMode.CSMC: 1, DycMode.ASMC: 1, DycMode.IMMC: 2}
-_ALLOC_VALUE = {"even": 0, "cta": 1, "eeta": 2, "kkt": 2}
+_ALLOC_VALUE = {"even": 0, "cta": 1, "eeta": 2, "kkt": 2, "as": 2}
 _ALLOC_RECONFIGURED = 3
 _PERIOD_S = 0.01
 Quad = tuple[float, float, float, float]
 
 
 class _StabilityOnly(Arbiter):
-    """`--allocation kkt`: the blend is held at 1 (stability allocation always)."""
+    """`--allocation kkt|as`: the blend is held at 1 (stability allocation always)."""
 
     def __init__(self, arbiter: Arbiter) -> None:
         super().__init__(arbiter.par)
@@ -80,7 +90,8 @@ class EstimatingController:
 
     def __init__(self, dyc: DycMode, allocation: str, baseline: DriverDemandController,
                  estimator: Estimator, veh: VehicleCalib, par: ControlParams,
-                 energy: LongitudinalAllocator) -> None:
+                 energy: LongitudinalAllocator,
+                 stability: StabilityAllocator | None = None) -> None:
         if allocation not in ALLOCATIONS:
             raise ConfigError(f"--allocation {allocation}: not one of {', '.join(ALLOCATIONS)}")
         self.dyc_mode = dyc
@@ -88,8 +99,8 @@ class EstimatingController:
         self.baseline = baseline
         self.estimator = estimator
         self.veh = veh
-        self.chain = ControlChain(veh, par, dyc, energy)
-        if allocation == "kkt":
+        self.chain = ControlChain(veh, par, dyc, energy, stability)
+        if allocation in STABILITY_ONLY:
             self.chain.arbiter = _StabilityOnly(self.chain.arbiter)
         self._steering_ratio = estimator.p.vehicle.steering_ratio
         self._last_ns: int | None = None
@@ -201,6 +212,8 @@ def build_controller(dyc: str, allocation: str, *,
         energy = EetaAllocator(veh, par.eeta, load_traction_table())
     elif allocation == "cta":
         energy = cta_allocator(veh, par.eeta)
-    else:  # even, and kkt (whose energy path is never blended in)
+    else:  # even, and kkt / as (whose energy path is never blended in)
         energy = even_allocator(veh, par.eeta)
-    return EstimatingController(mode, allocation, baseline, estimator, veh, par, energy)
+    stability: StabilityAllocator | None = ActiveSetAllocator() if allocation == "as" else None
+    return EstimatingController(mode, allocation, baseline, estimator, veh, par, energy,
+                                stability)

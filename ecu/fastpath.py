@@ -1,160 +1,293 @@
-"""The ECU's 1 ms fast path: from the 10 ms torque request to the motor torque commands.
+"""The ECU's 1 ms fast path, one for every controller: 10 ms request -> ECU_TorqueCmd.
 
-Per step (time passed in as now_ns, no I/O):
+`FastPath.step(out, mode, inverter_states, now_ns, slip) -> FastCommand` turns the newest
+10 ms `ControlOutput` (baseline or estimation + DYC + allocation) into the per-wheel torque
+request and enable bits of ECU_TorqueCmd. Pure: time passed in, no I/O. Per step:
 
-1. Input checks. A non-finite demand is rejected (counted) and the last accepted one stays
-   in force with its own time stamp, so it ages; non-finite wheel speeds or vx are rejected
-   (counted) and the command is held, then ramped to zero once the last good estimate is
-   older than `stale_ramp`. Nothing non-finite reaches a command.
-2. Freshness. Demand age <= stale_hold: follow it. stale_hold < age <= stale_ramp: hold the
-   previous command (no increase). age > stale_ramp, or a safe-state request (latched until
-   `reset`): ramp every torque to zero at `safe_ramp_rate` (the safe state).
-3. Rate limit: the command moves towards the target by at most torque_rate_max * dt.
-4. Slip limiting, traction and regenerative braking: slip ratio per wheel (CONVENTIONS)
-   lambda = (R w - v_w)/max(|v_w|, |R w|, v_eps) with v_w = vx - y_i gamma from the estimated
-   vx. Each wheel keeps a torque-magnitude limit per direction. Slip beyond
-   slip_target_fraction x the named bound cuts the limit at once (from the torque actually
-   commanded, slip_gain N*m per unit slip excess per step); below it the limit re-opens at
-   slip_recovery_rate. Cuts are immediate (not rate limited): reducing torque is always safe.
+1. Freshness: an output older than `control_max_age` is stale (10 ms task overrun or stall):
+   every wheel ramps to zero at the safe rate, and `ModeMachine` reports TASK_OVERRUN.
+   A non-finite request is replaced by 0 and counted; nothing non-finite reaches a command.
+2. Exclusion: an excluded wheel gets 0 N·m and enable 0 at once. If the output was computed
+   for another excluded-wheel mask than the current one (the 1 ms supervision saw the loss
+   first), its total is re-split with `yaw_neutral_split` for the current mask, so the other
+   three take over within 1 ms, not at the next 10 ms cycle.
+3. Ramp to zero at max_torque / safe_ramp_time while torque is allowed but the output is
+   stale. A mode without torque (STANDBY, SAFE_STOP) sends request 0 and enable 0 at once:
+   the inverter leaves RUN and ramps what it still produces to zero over its own
+   ramp_to_zero_time (plant/nodes/inverter_logic.py; 50 ms, the same rate).
+4. Rate limit: otherwise each request moves at most `torque_rate_limit`·dt toward its target
+   (dt = time since the previous step, at most 2 periods so a stall cannot bank a step).
+5. Slip limiting, traction and regenerative braking, when `slip` (measured wheel speeds,
+   the 10 ms task's v_x estimate, measured yaw rate) is given and finite: slip ratio per
+   wheel (CONVENTIONS) λ = (R ω − v_w)/max(|v_w|, |R ω|, v_eps), v_w = v_x − y_i γ. Each
+   wheel keeps a torque-magnitude limit per direction. Slip beyond slip_target_fraction ×
+   the named bound cuts the limit at once (from the torque actually commanded, slip_gain
+   N·m per unit slip excess per step); below it the limit re-opens at slip_recovery_rate.
+   Cuts are immediate (not rate limited): reducing torque is always safe. Without a usable
+   slip estimate the limits are held (neither cut nor re-opened) and the step is counted.
+6. Enable handshake per wheel (the inverters accept an enable only as a rising edge after
+   `recovery_good_frames` good frames, plant/nodes/inverter_logic.py): when a wheel may
+   drive, the fast path first sends `handshake_disable_frames` frames with enable 0, then
+   enable 1 until the inverter reports RUN (restarting the handshake after
+   `handshake_retry_frames` without RUN). Until RUN the request is held at 0, so torque
+   resumes from zero through the rate limit — never as a step — after a plant or ECU
+   restart. An inverter that leaves RUN (timeout, restart) restarts the handshake.
+
+The baseline controller has no estimator: its v_x is the mean wheel speed × R, so with all
+four wheels spinning alike its slip estimate reads ~0 and the limiter cannot see it; with
+`--dyc`/`--allocation` other than off/even v_x is the UKF's.
 """
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
-from enum import Enum
+from pathlib import Path
 
-from ecu.control.params import FastPathParams, VehicleCalib
+from dbc.paramfile import Spec, load_params
+from ecu.control.params import VehicleCalib, load_vehicle
+from ecu.modes import ModeState, yaw_neutral_split
+from ecu.tasks_io import ControlOutput
 
+__all__ = [
+    "NODE_PARAMS",
+    "FastCommand",
+    "FastPath",
+    "FastPathParams",
+    "Handshake",
+    "SlipInputs",
+    "slip_ratios",
+]
 
-class FastState(Enum):
-    NORMAL = "normal"
-    HOLD = "hold"  # demand (or estimate) stale: previous command held
-    SAFE = "safe"  # ramping to / held at zero torque
+NODE_PARAMS = Path(__file__).resolve().parent / "params" / "ecu_node.toml"
+INV_RUN = 2  # DBC value table State: RUN
+DBC_TORQUE_MAX = 150.0  # ECU_TorqueCmd TrqReq_* range
+
+_SPECS = (
+    Spec("torque_rate_limit", "N*m/s", 10.0, 1e6),
+    Spec("safe_ramp_time", "s", 0.001, 1.0),
+    Spec("control_max_age", "s", 0.001, 1.0),
+    Spec("handshake_disable_frames", "1", 1, 10000),
+    Spec("handshake_retry_frames", "1", 1, 100000),
+    Spec("slip_max_traction", "1", 0.01, 0.5),
+    Spec("slip_max_braking", "1", 0.01, 0.5),
+    Spec("slip_target_fraction", "1", 0.1, 1.0),
+    Spec("slip_gain", "N*m", 0.0, 1e6),
+    Spec("slip_recovery_rate", "N*m/s", 0.0, 1e6),
+    Spec("slip_speed_eps", "m/s", 0.05, 5.0),
+)
+
+Quad = tuple[float, float, float, float]
 
 
 @dataclass(frozen=True)
-class FastInputs:
-    demand_nm: tuple[float, ...]  # motor torque request of the 10 ms task, FL..RR, N*m
-    demand_stamp_ns: int  # when the 10 ms task produced it
-    wheel_speeds: tuple[float, ...]  # measured wheel speeds, rad/s
-    vx: float  # estimated longitudinal speed, m/s
-    yaw_rate: float  # measured, rad/s (wheel-centre speeds)
-    safe_request: bool = False  # supervision asks for the safe state
+class FastPathParams:
+    torque_rate_limit_nmps: float
+    safe_ramp_rate_nmps: float
+    control_max_age_ns: int
+    handshake_disable_frames: int
+    handshake_retry_frames: int
+    slip_max_traction: float  # 1
+    slip_max_braking: float  # 1 (magnitude)
+    slip_target_fraction: float  # 1
+    slip_gain_nm: float  # N*m per unit slip excess per step
+    slip_recovery_rate_nmps: float  # N*m/s
+    slip_speed_eps_mps: float  # m/s
+    motor_peak_torque_nm: float  # N*m (vehicle calibration): the slip limits' ceiling
+
+    @classmethod
+    def load(cls, node_path: Path = NODE_PARAMS,
+             vehicle: VehicleCalib | None = None) -> FastPathParams:
+        f = load_params(node_path, _SPECS, "fastpath")
+        veh = vehicle if vehicle is not None else load_vehicle()
+        peak = veh.motor_peak_torque
+        return cls(f["torque_rate_limit"], peak / f["safe_ramp_time"],
+                   round(f["control_max_age"] * 1e9), int(f["handshake_disable_frames"]),
+                   int(f["handshake_retry_frames"]), f["slip_max_traction"],
+                   f["slip_max_braking"], f["slip_target_fraction"], f["slip_gain"],
+                   f["slip_recovery_rate"], f["slip_speed_eps"], peak)
 
 
-@dataclass(frozen=True)
-class FastOutput:
-    torque_nm: tuple[float, ...]  # motor torque commands, N*m
-    slip: tuple[float, ...]  # slip ratio per wheel (nan when the estimate was rejected)
-    state: FastState
-    rejected_demands: int
-    rejected_estimates: int
+@dataclass(frozen=True, slots=True)
+class SlipInputs:
+    wheel_speed_radps: tuple[float, ...]  # measured, FL..RR
+    vx_mps: float  # the 10 ms task's longitudinal speed estimate
+    yaw_rate_radps: float  # measured
+
+
+class Handshake(enum.IntEnum):
+    OFF = 0
+    DISABLING = 1
+    ENABLING = 2  # ENABLING and RUNNING send enable = 1
+    RUNNING = 3
+
+
+_ENABLING = Handshake.ENABLING
+_RUNNING = Handshake.RUNNING
+
+
+@dataclass(frozen=True, slots=True)
+class FastCommand:
+    torque_nm: Quad
+    enable: tuple[bool, bool, bool, bool]
+    handshake: tuple[Handshake, Handshake, Handshake, Handshake]
+    stale: bool
+    rejected_nonfinite: int  # non-finite requests replaced by 0 in this step
+    slip: tuple[float, ...]  # slip ratio per wheel, NaN when not computed this step
+
+
+_ZERO4: Quad = (0.0, 0.0, 0.0, 0.0)
+_NAN4 = (math.nan,) * 4
+_TMAX = DBC_TORQUE_MAX
+_finite = math.isfinite
 
 
 def slip_ratios(veh: VehicleCalib, wheel_speeds: tuple[float, ...], vx: float,
                 yaw_rate: float, v_eps: float) -> tuple[float, ...]:
     """Slip ratio per wheel from wheel speeds (rad/s) and the estimated vx (m/s)."""
     out = []
+    r = veh.wheel_radius
     for (_, y), w in zip(veh.wheel_positions(), wheel_speeds, strict=True):
         v_w = vx - y * yaw_rate
-        rw = veh.wheel_radius * w
+        rw = r * w
         out.append((rw - v_w) / max(abs(v_w), abs(rw), v_eps))
     return tuple(out)
 
 
 class FastPath:
-    """State: last command, slip limits, last accepted demand and estimate."""
+    """Stateful per-wheel shaping between the 10 ms output and the torque frame."""
 
-    def __init__(self, veh: VehicleCalib, par: FastPathParams, period_s: float = 0.001
-                 ) -> None:
-        self.veh, self.par, self.period_s = veh, par, period_s
-        self.reset()
+    def __init__(self, params: FastPathParams, period_ns: int,
+                 vehicle: VehicleCalib | None = None) -> None:
+        self.p = params
+        self.veh = vehicle if vehicle is not None else load_vehicle()
+        self.period_ns = period_ns
+        self.cmd = [0.0, 0.0, 0.0, 0.0]
+        self.phase = [Handshake.OFF] * 4
+        self._count = [0, 0, 0, 0]
+        self._last_ns: int | None = None
+        peak = params.motor_peak_torque_nm
+        self.limit_drive = [peak] * 4  # slip limiter: torque magnitude allowed, per wheel
+        self.limit_brake = [peak] * 4
+        self.nonfinite_total = 0
+        self.slip_unavailable = 0  # steps without a usable slip estimate
+        self.handshakes_completed = 0
 
-    def reset(self) -> None:
-        t_max = self.veh.motor_peak_torque
-        self.command = [0.0] * 4
-        self.limit_drive = [t_max] * 4
-        self.limit_brake = [t_max] * 4
-        self.demand = [0.0] * 4
-        self.demand_stamp_ns: int | None = None
-        self.estimate_ns: int | None = None
-        self.last_ns: int | None = None
-        self.safe_latched = False
-        self.rejected_demands = 0
-        self.rejected_estimates = 0
+    def fresh(self, out: ControlOutput | None, now_ns: int) -> bool:
+        return out is not None and now_ns - out.computed_ns <= self.p.control_max_age_ns
 
-    def step(self, inp: FastInputs, now_ns: int) -> FastOutput:
-        par, veh = self.par, self.veh
-        dt = self.period_s if self.last_ns is None else min(
-            max((now_ns - self.last_ns) * 1e-9, 0.0), 10 * self.period_s)
-        self.last_ns = now_ns
-        t_max = veh.motor_peak_torque
-
-        if len(inp.demand_nm) == 4 and all(math.isfinite(x) for x in inp.demand_nm):
-            self.demand = [min(max(x, -t_max), t_max) for x in inp.demand_nm]
-            self.demand_stamp_ns = inp.demand_stamp_ns
+    def step(self, out: ControlOutput | None, mode: ModeState,
+             inverter_states: tuple[float | None, ...], now_ns: int,
+             slip: SlipInputs | None = None) -> FastCommand:
+        p = self.p
+        last = self._last_ns
+        dt_s = 0.0 if last is None else min(now_ns - last, 2 * self.period_ns) * 1e-9
+        self._last_ns = now_ns
+        fresh = out is not None and now_ns - out.computed_ns <= p.control_max_age_ns
+        allowed = mode.torque_allowed
+        follow = allowed and fresh
+        mask = mode.excluded_mask
+        targets: tuple[float, ...] = _ZERO4
+        rejected = 0
+        if follow and out is not None:
+            req = out.motor_torque_nm
+            if out.excluded_mask != mask:
+                req = yaw_neutral_split(req[0] + req[1] + req[2] + req[3], mask)
+            if not (_finite(req[0]) and _finite(req[1]) and _finite(req[2])
+                    and _finite(req[3])):
+                rejected = sum(1 for x in req if not _finite(x))
+                req = tuple(x if _finite(x) else 0.0 for x in req)  # type: ignore[assignment]
+                self.nonfinite_total += rejected
+            targets = tuple(_TMAX if x > _TMAX else -_TMAX if x < -_TMAX else x for x in req)
+        step_max = (p.torque_rate_limit_nmps if follow else p.safe_ramp_rate_nmps) * dt_s
+        slips = self._slips(slip)
+        if slips is not None:
+            self._update_limits(slips, dt_s)
         else:
-            self.rejected_demands += 1
-        estimate_ok = (len(inp.wheel_speeds) == 4 and math.isfinite(inp.vx)
-                       and math.isfinite(inp.yaw_rate)
-                       and all(math.isfinite(w) for w in inp.wheel_speeds))
-        if estimate_ok:
-            self.estimate_ns = now_ns
-        else:
-            self.rejected_estimates += 1
-        if inp.safe_request:
-            self.safe_latched = True
+            self.slip_unavailable += 1
+        cmd = self.cmd
+        phase = self.phase
+        drive, brake = self.limit_drive, self.limit_brake
+        for i in range(4):
+            excluded = mask >> i & 1
+            running = self._handshake(i, allowed and not excluded, inverter_states[i])
+            if excluded or not running:
+                # A lost or not-yet-running inverter ignores the request: hold it at zero so
+                # torque resumes through the rate limit once it runs.
+                cmd[i] = 0.0
+                continue
+            delta = targets[i] - cmd[i]
+            c = cmd[i] + (step_max if delta > step_max else -step_max if delta < -step_max
+                          else delta)
+            cmd[i] = drive[i] if c > drive[i] else -brake[i] if c < -brake[i] else c
+        ph = (phase[0], phase[1], phase[2], phase[3])
+        return FastCommand(
+            (cmd[0], cmd[1], cmd[2], cmd[3]),
+            (ph[0] >= _ENABLING, ph[1] >= _ENABLING, ph[2] >= _ENABLING, ph[3] >= _ENABLING),
+            ph, not fresh, rejected, slips if slips is not None else _NAN4,
+        )
 
-        age_demand = math.inf if self.demand_stamp_ns is None else (
-            now_ns - self.demand_stamp_ns) * 1e-9
-        age_estimate = math.inf if self.estimate_ns is None else (
-            now_ns - self.estimate_ns) * 1e-9
-        age = max(age_demand, age_estimate)
-        if self.safe_latched or age > par.stale_ramp:
-            state = FastState.SAFE
-        elif age > par.stale_hold or not estimate_ok:
-            state = FastState.HOLD
-        else:
-            state = FastState.NORMAL
+    def _slips(self, s: SlipInputs | None) -> tuple[float, ...] | None:
+        if s is None or len(s.wheel_speed_radps) != 4:
+            return None
+        ws = s.wheel_speed_radps
+        if not (_finite(s.vx_mps) and _finite(s.yaw_rate_radps) and _finite(ws[0])
+                and _finite(ws[1]) and _finite(ws[2]) and _finite(ws[3])):
+            return None
+        return slip_ratios(self.veh, ws, s.vx_mps, s.yaw_rate_radps, self.p.slip_speed_eps_mps)
 
-        if state is FastState.SAFE:
-            step = par.safe_ramp_rate * dt
-            cmd = [min(max(0.0, c - step), c + step) for c in self.command]
-        elif state is FastState.HOLD:
-            cmd = list(self.command)
-        else:
-            step = par.torque_rate_max * dt
-            cmd = [min(max(d, c - step), c + step) for d, c in zip(self.demand, self.command,
-                                                                   strict=True)]
-        slips: tuple[float, ...] = (math.nan,) * 4
-        if estimate_ok:
-            slips = slip_ratios(veh, inp.wheel_speeds, inp.vx, inp.yaw_rate,
-                                par.slip_speed_eps)
-            cmd = self._limit_slip(cmd, slips, dt)
-        self.command = cmd
-        return FastOutput(tuple(cmd), slips, state, self.rejected_demands,
-                          self.rejected_estimates)
-
-    def _limit_slip(self, cmd: list[float], slips: tuple[float, ...], dt: float
-                    ) -> list[float]:
-        par = self.par
-        t_max = self.veh.motor_peak_torque
-        target_drive = par.slip_target_fraction * par.slip_max_traction
-        target_brake = par.slip_target_fraction * par.slip_max_braking
-        rise = par.slip_recovery_rate * dt
-        out = []
-        for i, (c, lam) in enumerate(zip(cmd, slips, strict=True)):
-            applied = abs(self.command[i])
+    def _update_limits(self, slips: tuple[float, ...], dt_s: float) -> None:
+        """Cut a wheel's limit at once when its slip passes the target, else re-open it."""
+        p = self.p
+        peak = p.motor_peak_torque_nm
+        target_drive = p.slip_target_fraction * p.slip_max_traction
+        target_brake = p.slip_target_fraction * p.slip_max_braking
+        rise = p.slip_recovery_rate_nmps * dt_s
+        drive, brake, cmd = self.limit_drive, self.limit_brake, self.cmd
+        for i in range(4):
+            lam = slips[i]
+            applied = abs(cmd[i])  # the torque commanded last step, what caused this slip
             if lam > target_drive:
-                self.limit_drive[i] = max(0.0, min(self.limit_drive[i], applied)
-                                          - par.slip_gain * (lam - target_drive))
+                drive[i] = max(0.0, min(drive[i], applied) - p.slip_gain_nm * (lam - target_drive))
             else:
-                self.limit_drive[i] = min(t_max, self.limit_drive[i] + rise)
+                drive[i] = min(peak, drive[i] + rise)
             if lam < -target_brake:
-                self.limit_brake[i] = max(0.0, min(self.limit_brake[i], applied)
-                                          - par.slip_gain * (-lam - target_brake))
+                brake[i] = max(0.0, min(brake[i], applied)
+                               - p.slip_gain_nm * (-lam - target_brake))
             else:
-                self.limit_brake[i] = min(t_max, self.limit_brake[i] + rise)
-            out.append(min(max(c, -self.limit_brake[i]), self.limit_drive[i]))
-        return out
+                brake[i] = min(peak, brake[i] + rise)
+
+    def _handshake(self, i: int, wanted: bool, state: float | None) -> bool:
+        """Advance wheel i's enable handshake; True when the inverter runs for us."""
+        ph = self.phase[i]
+        if ph is _RUNNING and wanted and state == INV_RUN:
+            return True  # steady state
+        p = self.p
+        if not wanted:
+            self.phase[i] = Handshake.OFF
+            self._count[i] = 0
+            return False
+        if ph is Handshake.OFF:
+            ph = Handshake.DISABLING
+            self._count[i] = 0
+        if ph is Handshake.DISABLING:
+            if self._count[i] >= p.handshake_disable_frames:
+                ph = Handshake.ENABLING  # this frame carries the rising edge
+                self._count[i] = 0
+            else:
+                self._count[i] += 1
+        elif ph is Handshake.ENABLING:
+            if state == INV_RUN:
+                ph = Handshake.RUNNING
+                self.handshakes_completed += 1
+            else:
+                self._count[i] += 1
+                if self._count[i] >= p.handshake_retry_frames:
+                    ph = Handshake.DISABLING
+                    self._count[i] = 0
+        elif ph is Handshake.RUNNING and state != INV_RUN:
+            ph = Handshake.DISABLING
+            self._count[i] = 0
+        self.phase[i] = ph
+        return ph is Handshake.RUNNING

@@ -10,9 +10,9 @@ bodies (run by `ecu.tasks`):
   (stamped with their arrival cycle, so timeouts and rates are unaffected; the 10 ms burst
   of status frames is spread over several instances instead of tripling one) — supervision is
   ecu/supervision.py; step the mode machine (ecu/modes.py), run the fast path on the
-  newest 10 ms output (ecu/baseline_fastpath.py), transmit ECU_TorqueCmd and up to
-  `tx_max_per_cycle` frames the 10 ms task left in the outbox. All bus I/O happens here,
-  in one thread.
+  newest 10 ms output (ecu/fastpath.py: rate limit, slip limiting, handshake), transmit
+  ECU_TorqueCmd and up to `tx_max_per_cycle` frames the 10 ms task left in the outbox.
+  All bus I/O happens here, in one thread.
 - `slow_step(release_ns)` (10 ms, `ecu_10ms`): build the `ControlInputs` snapshot from the
   verdicts and values the 1 ms task published, `controller.step(snapshot)` (the seam), hand the
   `ControlOutput` to the fast task by one reference assignment, and queue ECU_BrakeCmd,
@@ -43,9 +43,8 @@ from dbc.codec import Encoder, Receiver
 from dbc.network import Network, load
 from dbc.paramfile import Spec, load_params
 from dbc.runtime.stats import nearest_rank
-from ecu.baseline import NODE_PARAMS
-from ecu.baseline_fastpath import FastCommand, FastPath, FastPathParams, Handshake
 from ecu.budgets import FAST_TASK, SLOW_TASK
+from ecu.fastpath import NODE_PARAMS, FastCommand, FastPath, FastPathParams, Handshake, SlipInputs
 from ecu.modes import EcuMode, ModeMachine, ModeState, Warn, excluded_wheels
 from ecu.supervision import (
     INVERTER_GROUPS,
@@ -209,7 +208,7 @@ class EcuNode:
         for g in INVERTER_GROUPS:
             vals = sup.group_values(g)
             states.append(vals["State"] if verdicts[g].valid and vals is not None else None)
-        cmd = self.fast.step(out, mode, tuple(states), release_ns)
+        cmd = self.fast.step(out, mode, tuple(states), release_ns, self._slip_inputs(out))
         self.last_command = cmd
         t = cmd.torque_nm
         e = cmd.enable
@@ -227,6 +226,19 @@ class EcuNode:
         for _ in range(min(len(outbox), self.params.tx_max_per_cycle)):
             self._send(outbox.popleft())
         self.fast_cycles += 1
+
+    def _slip_inputs(self, out: ControlOutput | None) -> SlipInputs | None:
+        """Measured wheel speeds and yaw rate (newest valid frames) with the 10 ms task's
+        v_x estimate, for the fast path's slip limiter; None when one of them is missing."""
+        v = self.verdicts
+        if out is None or not (v[Group.WHEEL_SPEEDS].valid and v[Group.IMU].valid):
+            return None
+        ws = self.sup.group_values(Group.WHEEL_SPEEDS)
+        imu = self.sup.group_values(Group.IMU)
+        if ws is None or imu is None:
+            return None
+        return SlipInputs((ws["WhlSpd_FL"], ws["WhlSpd_FR"], ws["WhlSpd_RL"], ws["WhlSpd_RR"]),
+                          out.diag.vx_est_mps, imu["YawRate"])
 
     def _send(self, msg: can.Message) -> None:
         try:

@@ -50,18 +50,11 @@ def node_tasks(node: EcuNode) -> tuple[Task, Task]:
     return fast, slow
 
 
-def _overruns(sched: CyclicScheduler, name: str) -> int:
-    """The task's overrun counter. stats() computes every percentile of every task
-    (milliseconds of work), the diagnostics frame needs only the counter: read-only use of
-    the scheduler's state until it offers a public overruns(name)."""
-    return sched._state(name).overruns
-
-
 def _timing_source(scheds: dict[str, CyclicScheduler]) -> TimingSource:
     def source(name: str) -> tuple[list[int], list[int], int]:
         sched = scheds[name]
         ex, jit = sched.recent_samples(name)
-        return ex, jit, _overruns(sched, name)
+        return ex, jit, sched.overruns(name)
 
     return source
 
@@ -77,7 +70,7 @@ def lockstep_scheduler(node: EcuNode, ring_size: int = 4096) -> CyclicScheduler:
     sched = CyclicScheduler(node_tasks(node), policy=OverrunPolicy.SKIP, ring_size=ring_size)
 
     def virtual_source(name: str) -> tuple[list[int], list[int], int]:
-        return [], [], _overruns(sched, name)
+        return [], [], sched.overruns(name)
 
     node.timing_source = virtual_source
     return sched

@@ -31,6 +31,7 @@ from typing import Protocol
 
 from dbc.errors import ConfigError
 from dbc.paramfile import Spec, load_params
+from dbc.pedalmap import PedalMap, load_pedal_map  # shared with the ECU (dbc/pedal_map.toml)
 from plant.paths import TargetPath
 
 G = 9.80665
@@ -48,40 +49,6 @@ _STANDSTILL_SPEED_MPS = 0.3
 
 
 # --------------------------------------------------------------------------- parameters
-
-@dataclass(frozen=True)
-class PedalMap:
-    """Pedal position [0..1] → total wheel torque [N·m] (sum of the four wheels).
-
-    Accelerator: T = p · min(T_max, P_max · R / max(v, v_eps)) — full pedal asks for the
-    drivetrain's full torque at low speed and its full power above base speed. Brake:
-    T_brake = p · T_brake_max, a positive magnitude that opposes rolling. Both linear;
-    the ECU uses the same map to read the driver's demand off the bus.
-    """
-
-    drive_torque_max_nm: float
-    drive_power_max_w: float
-    brake_torque_max_nm: float
-    wheel_radius_m: float
-    speed_eps_mps: float = 1.0
-
-    def drive_torque_limit_nm(self, speed_mps: float) -> float:
-        """Wheel torque at full accelerator [N·m] at vehicle speed `speed_mps`."""
-        v = max(abs(speed_mps), self.speed_eps_mps)
-        return min(self.drive_torque_max_nm, self.drive_power_max_w * self.wheel_radius_m / v)
-
-    def drive_torque_nm(self, accelerator: float, speed_mps: float) -> float:
-        return _clip01(accelerator) * self.drive_torque_limit_nm(speed_mps)
-
-    def brake_torque_nm(self, brake: float) -> float:
-        return _clip01(brake) * self.brake_torque_max_nm
-
-    def pedals_for_torque(self, torque_nm: float, speed_mps: float) -> tuple[float, float]:
-        """(accelerator, brake) that ask for `torque_nm` (negative = braking), saturated."""
-        if torque_nm >= 0.0:
-            return _clip01(torque_nm / self.drive_torque_limit_nm(speed_mps)), 0.0
-        return 0.0, _clip01(-torque_nm / self.brake_torque_max_nm)
-
 
 @dataclass(frozen=True)
 class DriverParams:
@@ -132,17 +99,12 @@ _DRIVER_SPECS = (
     Spec("pedal_lag", "s", 0.0, 1.0),
     Spec("standstill_brake", "1", 0.0, 1.0),
 )
-_PEDAL_SPECS = (
-    Spec("drive_torque_max", "N*m", 100.0, 20000.0),
-    Spec("drive_power_max", "W", 1e3, 1e6),
-    Spec("brake_torque_max", "N*m", 100.0, 50000.0),
-)
-
 
 def load_driver_params(path: Path = DRIVER_PARAMS_PATH,
                        overrides: dict[str, float] | None = None) -> DriverParams:
-    """Load the [driver] and [pedals] sections; `overrides` replace driver values by their
-    file key (a scenario's tuning), validated against the same ranges."""
+    """Load the [driver] section and the shared pedal map (dbc/pedal_map.toml);
+    `overrides` replace driver values by their file key (a scenario's tuning), validated
+    against the same ranges."""
     values = load_params(path, _DRIVER_SPECS, section="driver")
     for key, value in (overrides or {}).items():
         spec = next((s for s in _DRIVER_SPECS if s.name == key), None)
@@ -152,9 +114,7 @@ def load_driver_params(path: Path = DRIVER_PARAMS_PATH,
             raise ConfigError(f"{path} [driver]: override {key} = {value!r} {spec.unit} outside "
                               f"[{spec.lo:g}, {spec.hi:g}]")
         values[key] = float(value)
-    pedal = load_params(path, _PEDAL_SPECS, section="pedals")
-    pedals = PedalMap(pedal["drive_torque_max"], pedal["drive_power_max"],
-                      pedal["brake_torque_max"], values["wheel_radius"])
+    pedals = load_pedal_map(values["wheel_radius"])
     return DriverParams(
         preview_time_s=values["preview_time"],
         neural_delay_s=values["neural_delay"],

@@ -283,6 +283,30 @@ def lane_change_course(name: str, lanes: tuple[LaneSection, ...], vehicle_width_
     return Course(name, _table_from_fine(x, y, speed_mps, f"course '{name}'"), lanes)
 
 
+def repeat_course(course: Course, times: int) -> Course:
+    """`times` copies of a coned course driven one after the other: each copy starts where
+    the previous one's straight run-out ends (shifted along X by the lap length and along Y
+    by the lap's net lateral offset, so the path stays continuous and straight at the joint),
+    with its lane sections shifted alike."""
+    if times < 1:
+        raise ConfigError(f"course '{course.name}': repeat {times} must be >= 1")
+    path = course.path
+    if times == 1:
+        return course
+    dx = float(path.x_m[-1] - path.x_m[0])
+    dy = float(path.y_m[-1] - path.y_m[0])
+    xs = [path.x_m] + [path.x_m[1:] + k * dx for k in range(1, times)]
+    ys = [path.y_m] + [path.y_m[1:] + k * dy for k in range(1, times)]
+    vs = [path.v_mps] + [path.v_mps[1:] for _ in range(1, times)]
+    lanes = tuple(LaneSection(f"{lane.name} {k + 1}", lane.x_start_m + k * dx,
+                              lane.x_end_m + k * dx, lane.y_right_m + k * dy,
+                              lane.y_left_m + k * dy)
+                  for k in range(times) for lane in course.lanes)
+    tiled = TargetPath.from_points(np.concatenate(xs), np.concatenate(ys), np.concatenate(vs),
+                                   f"course '{course.name}' x{times}")
+    return Course(course.name, tiled, lanes)
+
+
 def path_from_curvature(segments: tuple[tuple[float, float, float], ...], speed_mps: float,
                         where: str, run_in_m: float = 50.0) -> TargetPath:
     """Integrate a curvature profile into a path starting at the origin heading +X.

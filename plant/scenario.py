@@ -72,6 +72,7 @@ from plant.paths import (
     iso3888_1_lanes,
     iso3888_2_lanes,
     lane_change_course,
+    repeat_course,
     straight_path,
 )
 from plant.sensors import ChannelSpec, SensorConfig
@@ -212,8 +213,11 @@ class Scenario:
         kind = self.course_kind
         if kind == "iso3888-1":
             lanes = iso3888_1_lanes(v["vehicle_width_m"], v["lane_offset_m"])
-            return lane_change_course(self.name, lanes, v["vehicle_width_m"],
-                                      v["cone_margin_m"], speed)
+            # `repeat` (optional, dlc.toml): the double lane change driven that many times
+            # in a row, for long real-time runs (issue 7 acceptance).
+            return repeat_course(lane_change_course(self.name, lanes, v["vehicle_width_m"],
+                                                    v["cone_margin_m"], speed),
+                                 int(v.get("repeat", 1.0)))
         if kind == "iso3888-2":
             lanes = iso3888_2_lanes(v["vehicle_width_m"])
             return lane_change_course(self.name, lanes, v["vehicle_width_m"],

@@ -1,4 +1,5 @@
-"""1 ms fast path: slip limiting on a quarter car, freshness, safe state, non-finite input."""
+"""The one 1 ms fast path (ecu.fastpath): slip limiting on a quarter car, rate limit, safe
+ramp, non-finite input. Handshake, freshness and exclusion: tests/test_ecu_modes.py."""
 
 from __future__ import annotations
 
@@ -10,12 +11,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ecu.control.params import G, load_control, load_vehicle
-from ecu.fastpath import FastInputs, FastPath, FastState
+from ecu.control.params import G, load_vehicle
+from ecu.fastpath import FastPath, FastPathParams, SlipInputs
+from ecu.modes import DegradedReason, EcuMode, ModeState
+from ecu.tasks_io import ControlOutput
 
 VEH = load_vehicle()
-PAR = load_control().fastpath
+PAR = FastPathParams.load()
 MS = 1_000_000
+RUN = (2.0,) * 4  # all four inverters report RUN
+NORMAL = ModeState(EcuMode.NORMAL, DegradedReason.NONE, 0, 0, True, True, True, 1.0)
+SAFE = ModeState(EcuMode.SAFE_STOP, DegradedReason.NONE, 0, 0, False, False, False, 1.0)
 # Burckhardt "snow" (Kiencke & Nielsen): peak mu 0.19 at slip 0.06, the mu = 0.2 road.
 C1, C2, C3 = 0.1946, 94.129, 0.0646
 
@@ -37,7 +43,7 @@ class QuarterCar:
 
     def slip(self) -> float:
         rw = VEH.wheel_radius * self.w
-        return (rw - self.v) / max(abs(self.v), abs(rw), PAR.slip_speed_eps)
+        return (rw - self.v) / max(abs(self.v), abs(rw), PAR.slip_speed_eps_mps)
 
     def advance(self, cmd: float, dt: float, substeps: int = 20) -> None:
         h = dt / substeps
@@ -49,97 +55,107 @@ class QuarterCar:
             self.v = max(self.v + fx / self.m * h, 0.0)
 
 
-def drive(fp: FastPath, car: QuarterCar, demand: float, seconds: float
+def running() -> tuple[FastPath, int]:
+    """A fast path past its enable handshake (inverters answering RUN), at zero torque."""
+    fp = FastPath(PAR, MS, VEH)
+    t = 0
+    for _ in range(PAR.handshake_disable_frames + 2):
+        fp.step(None, NORMAL, RUN, t)
+        t += MS
+    return fp, t
+
+
+def request(now: int, torque: float | tuple[float, ...]) -> ControlOutput:
+    t4 = (torque,) * 4 if isinstance(torque, float) else torque
+    return ControlOutput(now, t4, (0.0,) * 4, 0, 0, 0)  # type: ignore[arg-type]
+
+
+def drive(fp: FastPath, t0: int, car: QuarterCar, demand: float, seconds: float
           ) -> tuple[np.ndarray, np.ndarray]:
     n = round(seconds * 1000)
     slips, torques = np.zeros(n), np.zeros(n)
     for k in range(n):
-        now = k * MS
-        out = fp.step(FastInputs((demand,) * 4, now, (car.w,) * 4, car.v, 0.0), now)
+        now = t0 + k * MS
+        out = fp.step(request(now, demand), NORMAL, RUN, now,
+                      SlipInputs((car.w,) * 4, car.v, 0.0))
         car.advance(out.torque_nm[0], 1e-3)
         slips[k], torques[k] = car.slip(), out.torque_nm[0]
     return slips, torques
 
 
 def test_slip_bound_in_full_throttle_start_on_mu_0_2() -> None:
-    fp, car = FastPath(VEH, PAR), QuarterCar()
-    slips, _ = drive(fp, car, VEH.motor_peak_torque, 5.0)
+    (fp, t), car = running(), QuarterCar()
+    slips, _ = drive(fp, t, car, VEH.motor_peak_torque, 5.0)
     assert np.max(np.abs(slips)) <= PAR.slip_max_traction
     # It does drive: the car gains speed at a good share of the friction limit.
     assert car.v / 5.0 > 0.75 * 0.19 * G
-    # Without the limiter the same start spins the wheel far beyond the bound.
-    free = FastPath(VEH, PAR)
-    free.limit_drive = [math.inf] * 4
-    free._limit_slip = lambda cmd, slips, dt: cmd  # type: ignore[method-assign]
+    # Without the limiter (no slip estimate given) the same start spins the wheel far
+    # beyond the bound.
+    free, t2 = running()
     car2 = QuarterCar()
-    slips2, _ = drive(free, car2, VEH.motor_peak_torque, 1.0)
-    assert np.max(slips2) > 3 * PAR.slip_max_traction
+    for k in range(1000):
+        now = t2 + k * MS
+        car2.advance(free.step(request(now, VEH.motor_peak_torque), NORMAL, RUN, now
+                               ).torque_nm[0], 1e-3)
+    assert car2.slip() > 3 * PAR.slip_max_traction and free.slip_unavailable >= 1000
 
 
 def test_slip_bound_in_full_regenerative_braking_on_mu_0_2() -> None:
-    fp, car = FastPath(VEH, PAR), QuarterCar(v0=20.0)
-    slips, _ = drive(fp, car, -VEH.motor_peak_torque, 3.0)
+    (fp, t), car = running(), QuarterCar(v0=20.0)
+    slips, _ = drive(fp, t, car, -VEH.motor_peak_torque, 3.0)
     assert np.max(np.abs(slips)) <= PAR.slip_max_braking
     assert car.v < 20.0 - 0.8 * 0.19 * G * 3.0  # and it does brake
 
 
-def test_torque_rate_limit() -> None:
-    fp = FastPath(VEH, PAR)
+def test_torque_rate_limit_with_slip_inside_the_bound() -> None:
+    fp, t = running()
     prev = 0.0
+    target = (80.0, -80.0, 80.0, -80.0)
     for k in range(100):
-        inp = FastInputs((80.0, -80.0, 80.0, -80.0), k * MS, (30.0,) * 4, 9.3, 0.0)
-        out = fp.step(inp, k * MS)
-        assert abs(out.torque_nm[0] - prev) <= PAR.torque_rate_max * 1e-3 + 1e-9
+        now = t + k * MS
+        out = fp.step(request(now, target), NORMAL, RUN, now,
+                      SlipInputs((30.0,) * 4, 30.0 * VEH.wheel_radius, 0.0))
+        assert abs(out.torque_nm[0] - prev) <= PAR.torque_rate_limit_nmps * 1e-3 + 1e-9
         prev = out.torque_nm[0]
-    assert out.torque_nm == pytest.approx((80.0, -80.0, 80.0, -80.0))
+        assert out.slip == pytest.approx((0.0,) * 4, abs=1e-12)
+    assert out.torque_nm == pytest.approx(target)
 
 
-def settled(fp: FastPath, torque: float = 50.0) -> None:
+def test_stale_request_ramps_to_zero_at_the_safe_rate_safe_mode_disables_at_once() -> None:
+    fp, t = running()
     for k in range(100):
-        fp.step(FastInputs((torque,) * 4, k * MS, (30.0,) * 4, 9.3, 0.0), k * MS)
-
-
-def test_stale_demand_holds_then_ramps_to_zero() -> None:
-    fp = FastPath(VEH, PAR)
-    settled(fp)
-    stamp = 99 * MS  # the 10 ms task stops updating after this
-    states, torques = [], []
-    for k in range(100, 250):
-        out = fp.step(FastInputs((90.0,) * 4, stamp, (30.0,) * 4, 9.3, 0.0), k * MS)
-        states.append(out.state)
-        torques.append(out.torque_nm[0])
-    ages = (np.arange(100, 250) - 99) * 1e-3
-    hold = (ages > PAR.stale_hold) & (ages <= PAR.stale_ramp)
-    assert all(s is FastState.HOLD for s, h in zip(states, hold, strict=True) if h)
-    assert all(s is FastState.SAFE for s, a in zip(states, ages, strict=True)
-               if a > PAR.stale_ramp)
-    t = np.array(torques)
-    assert np.all(t[hold] == t[hold][0])  # held, not following the new (stale) 90 N*m
-    ramp = t[ages > PAR.stale_ramp]
-    assert np.all(np.diff(ramp) >= -PAR.safe_ramp_rate * 1e-3 - 1e-9)
-    assert ramp[-1] == 0.0
-
-
-def test_safe_request_latches_and_ramps() -> None:
-    fp = FastPath(VEH, PAR)
-    settled(fp, 60.0)
-    out = fp.step(FastInputs((60.0,) * 4, 100 * MS, (30.0,) * 4, 9.3, 0.0, safe_request=True),
-                  100 * MS)
+        fp.step(request(t + k * MS, 60.0), NORMAL, RUN, t + k * MS)
+    stale = request(t + 99 * MS, 60.0)  # the 10 ms task stops producing
+    t += 100 * MS + PAR.control_max_age_ns
     n = 0
+    out = fp.step(stale, NORMAL, RUN, t)
     while out.torque_nm[0] > 0.0:
+        assert out.stale and all(out.enable)
         n += 1
-        now = (100 + n) * MS
-        out = fp.step(FastInputs((60.0,) * 4, now, (30.0,) * 4, 9.3, 0.0), now)
-        assert out.state is FastState.SAFE
-    assert (n + 1) * 1e-3 == pytest.approx(60.0 / PAR.safe_ramp_rate, abs=2e-3)
+        out = fp.step(stale, NORMAL, RUN, t + n * MS)
+    assert (n + 1) * 1e-3 == pytest.approx(60.0 / PAR.safe_ramp_rate_nmps, abs=2e-3)
+    # A mode without torque: request 0 and enable 0 in the same step (the inverter ramps).
+    fp2, t2 = running()
+    for k in range(100):
+        fp2.step(request(t2 + k * MS, 60.0), NORMAL, RUN, t2 + k * MS)
+    t2 += 100 * MS
+    out = fp2.step(request(t2, 60.0), SAFE, RUN, t2)
+    assert out.torque_nm == (0.0,) * 4 and not any(out.enable)
 
 
 finite_or_not = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
                           st.sampled_from([math.nan, math.inf, -math.inf, 1e308]))
 
 
-SETTLED = FastPath(VEH, PAR)
-settled(SETTLED, 10.0)
+def _settled() -> tuple[FastPath, int]:
+    fp, t = running()
+    for k in range(100):
+        fp.step(request(t + k * MS, 10.0), NORMAL, RUN, t + k * MS,
+                SlipInputs((30.0,) * 4, 9.3, 0.0))
+    return fp, t + 100 * MS
+
+
+SETTLED = _settled()
 
 
 @settings(max_examples=150, deadline=None)
@@ -148,19 +164,23 @@ settled(SETTLED, 10.0)
        vx=finite_or_not, yaw=finite_or_not)
 def test_non_finite_never_reaches_a_command(demand: list[float], speeds: list[float],
                                             vx: float, yaw: float) -> None:
-    fp = copy.deepcopy(SETTLED)
-    before = fp.command[:]
-    out = fp.step(FastInputs(tuple(demand), 100 * MS, tuple(speeds), vx, yaw), 100 * MS)
-    assert all(math.isfinite(t) and abs(t) <= VEH.motor_peak_torque for t in out.torque_nm)
-    bad_demand = not all(math.isfinite(d) for d in demand)
+    fp, t = copy.deepcopy(SETTLED[0]), SETTLED[1]
+    limits = (fp.limit_drive[:], fp.limit_brake[:])
+    seen = fp.slip_unavailable
+    out = fp.step(request(t, tuple(demand)), NORMAL, RUN, t,
+                  SlipInputs(tuple(speeds), vx, yaw))
+    assert all(math.isfinite(x) and abs(x) <= VEH.motor_peak_torque for x in out.torque_nm)
     bad_estimate = not all(math.isfinite(x) for x in [*speeds, vx, yaw])
-    assert out.rejected_demands == int(bad_demand)
-    assert out.rejected_estimates == int(bad_estimate)
+    assert out.rejected_nonfinite == sum(1 for d in demand if not math.isfinite(d))
+    assert fp.slip_unavailable - seen == int(bad_estimate)
     if bad_estimate:
-        assert list(out.torque_nm) == before  # held
-    # Keep feeding garbage: the command goes to zero and stays finite.
-    for k in range(101, 180):
-        out = fp.step(FastInputs(tuple(demand), k * MS, tuple(speeds), vx, yaw), k * MS)
-        assert all(math.isfinite(t) for t in out.torque_nm)
-    if bad_demand or bad_estimate:
-        assert out.torque_nm == (0.0,) * 4
+        assert (fp.limit_drive, fp.limit_brake) == limits  # held, neither cut nor re-opened
+    # Keep feeding it: the commands stay finite; a non-finite request is driven to 0.
+    for k in range(1, 80):
+        now = t + k * MS
+        out = fp.step(request(now, tuple(demand)), NORMAL, RUN, now,
+                      SlipInputs(tuple(speeds), vx, yaw))
+        assert all(math.isfinite(x) for x in out.torque_nm)
+    for i, d in enumerate(demand):
+        if not math.isfinite(d):
+            assert out.torque_nm[i] == 0.0

@@ -13,7 +13,7 @@ from ecu.control.params import CONTROL_FILE, load_control, load_vehicle
 def test_shipped_files_load() -> None:
     par = load_control()
     veh = load_vehicle()
-    assert par.fastpath.slip_max_traction == 0.15
+    assert par.allocation.priority_yaw_first == 1.0
     assert veh.motor_max_torque(0.0) == 100.0
     assert veh.motor_max_torque(500.0) == pytest.approx(50.0)  # 25 kW / 500 rad/s
     assert veh.motor_max_torque(700.0) == 0.0  # beyond 6000 rpm
@@ -30,11 +30,11 @@ def edited(tmp_path: Path, old: str, new: str) -> Path:
 @pytest.mark.parametrize(("old", "new", "needle"), [
     ("kp                    = { value = 6.0,", "kp = { value = -1.0,",
      "[dyc]: kp: value -1 s^-1 outside the plausible range"),
-    ('slip_max_traction     = { value = 0.15, unit = "1"',
-     'slip_max_traction     = { value = 0.15, unit = "%"', "slip_max_traction: unit is '%'"),
+    ('wheel_weight          = { value = 1.0, unit = "1"',
+     'wheel_weight          = { value = 1.0, unit = "%"', "wheel_weight: unit is '%'"),
     ("yaw_error_off         = { value = 0.03,", "yaw_error_off = { value = 0.08,",
      "[arbitration]: yaw_error_off = 0.08 must not exceed yaw_error_on = 0.05"),
-    ("[fastpath]", "[fast_path]", "missing section [fastpath]"),
+    ("[arbitration]", "[arbitrate]", "missing section [arbitration]"),
 ])
 def test_bad_entries_are_named(tmp_path: Path, old: str, new: str, needle: str) -> None:
     path = edited(tmp_path, old, new)

@@ -8,22 +8,26 @@ import gc
 import itertools
 import sys
 import time
+from collections.abc import Callable
 
 import can
 import pytest
 from test_ecu_node import MS, NET, PlantDouble, Rig
 
 from dbc.codec import Receiver
+from dbc.errors import ConfigError
 from dbc.lockstep import LockstepNetwork
 from dbc.runtime.clock import VirtualClock
 from dbc.runtime.scheduler import CyclicScheduler, OverrunPolicy, Task
 from dbc.runtime.stats import nearest_rank
 from ecu.baseline import BaselineParams, DriverDemandController
-from ecu.baseline_fastpath import FastPathParams
 from ecu.budgets import BUDGETS, FAST_TASK, SLOW_TASK, violations
+from ecu.controller import EstimatingController, build_controller
+from ecu.fastpath import FastPathParams
 from ecu.modes import DegradedReason, EcuMode
 from ecu.node import EcuNode
 from ecu.tasks import lockstep_scheduler
+from ecu.tasks_io import Controller
 
 
 def drive_profile(rig: Rig, seconds: float) -> None:
@@ -102,14 +106,19 @@ def recording() -> dict[int, list[can.Message]]:
     return rec.frames
 
 
-def replay_cpu_times(frames: dict[int, list[can.Message]]) -> tuple[list[int], list[int], EcuNode]:
+def replay_cpu_times(frames: dict[int, list[can.Message]],
+                     controller: Callable[[], Controller] | None = None
+                     ) -> tuple[list[int], list[int], EcuNode]:
     """Run the real task code of a fresh node on the recording; thread CPU time per instance.
+    `controller` builds the 10 ms controller (default: the driver-demand baseline).
 
     Thread CPU time, not wall time: on a shared 2-core VM the wall time of an instance also
     counts the time other processes held the CPU, which is not the task's cost (that
     interference is what the jitter budget and the real-time tests cover)."""
     bus = ReplayBus(frames)
-    node = EcuNode(bus, DriverDemandController(BaselineParams.load()), 0)  # type: ignore[arg-type]
+    ctrl = controller() if controller is not None else DriverDemandController(
+        BaselineParams.load())
+    node = EcuNode(bus, ctrl, 0)  # type: ignore[arg-type]
     sched = lockstep_scheduler(node)  # gives the node its timing source
     del sched
     fast_ns: list[int] = []
@@ -129,12 +138,12 @@ def replay_cpu_times(frames: dict[int, list[can.Message]]) -> tuple[list[int], l
     return fast_ns, slow_ns, node
 
 
-@pytest.mark.realtime
-def test_exec_time_budgets_with_recorded_traffic(
-        recording: dict[int, list[can.Message]]) -> None:
-    # Per instance the minimum over repetitions of the identical input sequence: what the
-    # code costs, without the cache and SMT interference of the other ~8 jobs on the box.
-    reps = 5
+def min_cpu_times(frames: dict[int, list[can.Message]], reps: int,
+                  controller: Callable[[], Controller] | None = None
+                  ) -> tuple[list[int], list[int], EcuNode]:
+    """Per instance the minimum thread CPU time over `reps` replays of the identical input
+    sequence: what the code costs, without the cache and SMT interference of the other ~8
+    jobs on the box; the collector frozen and off, as in a real-time run."""
     fast_min: list[int] | None = None
     slow_min: list[int] | None = None
     gc.collect()
@@ -142,25 +151,57 @@ def test_exec_time_budgets_with_recorded_traffic(
     gc.disable()  # as in a real-time run (dbc.runtime.realtime): no collector inside tasks
     try:
         for _ in range(reps):
-            f, s, node = replay_cpu_times(recording)
+            f, s, node = replay_cpu_times(frames, controller)
             fast_min = f if fast_min is None else list(map(min, fast_min, f))
             slow_min = s if slow_min is None else list(map(min, slow_min, s))
     finally:
         gc.enable()
         gc.unfreeze()
     assert fast_min is not None and slow_min is not None
-    # The replay really exercised the node: it drove (handshake done, NORMAL) and reported.
-    assert node.fast.handshakes_completed == 4
-    assert node.modes.state.mode.name == "NORMAL"
-    fast_sorted, slow_sorted = sorted(fast_min), sorted(slow_min)
+    return sorted(fast_min), sorted(slow_min), node
+
+
+def _measured(fast_sorted: list[int], slow_sorted: list[int], what: str, reps: int
+              ) -> dict[str, dict[str, float]]:
     measured = {
         FAST_TASK: {"exec_p99_us": nearest_rank(fast_sorted, 0.99) / 1e3, "jitter_p99_us": 0.0},
         SLOW_TASK: {"exec_p99_us": nearest_rank(slow_sorted, 0.99) / 1e3, "jitter_p99_us": 0.0},
     }
-    print(f"ecu_1ms cpu p50 {nearest_rank(fast_sorted, 0.5) / 1e3:.1f} us "
+    print(f"{what}: ecu_1ms cpu p50 {nearest_rank(fast_sorted, 0.5) / 1e3:.1f} us "
           f"p99 {measured[FAST_TASK]['exec_p99_us']:.1f} us; ecu_10ms cpu p50 "
           f"{nearest_rank(slow_sorted, 0.5) / 1e3:.1f} us "
           f"p99 {measured[SLOW_TASK]['exec_p99_us']:.1f} us (min of {reps} replays)")
+    return measured
+
+
+@pytest.mark.realtime
+def test_exec_time_budgets_with_recorded_traffic(
+        recording: dict[int, list[can.Message]]) -> None:
+    reps = 5
+    fast_sorted, slow_sorted, node = min_cpu_times(recording, reps)
+    # The replay really exercised the node: it drove (handshake done, NORMAL) and reported.
+    assert node.fast.handshakes_completed == 4
+    assert node.modes.state.mode.name == "NORMAL"
+    measured = _measured(fast_sorted, slow_sorted, "baseline", reps)
+    assert violations(measured) == []
+
+
+@pytest.mark.realtime
+@pytest.mark.xfail(strict=True, reason=(
+    "estimator over budget until the estimation speed-up (estperf branch) is merged: "
+    "measured ecu_10ms CPU p99 3453 us > 2000 us, ecu_1ms p99 274 us > 200 us at load 13-18; "
+    "strict: remove this marker when it passes"))
+def test_exec_time_budgets_with_immc_kkt_on_recorded_traffic(
+        recording: dict[int, list[can.Message]]) -> None:
+    # The real controller: UKF + friction + cornering estimator, IMMC, KKT every 10 ms
+    # (stability allocation held), on the same recorded traffic; the budget table as is.
+    reps = 3
+    fast_sorted, slow_sorted, node = min_cpu_times(
+        recording, reps, lambda: build_controller("immc", "kkt"))
+    ctrl = node.controller
+    assert isinstance(ctrl, EstimatingController) and ctrl.last_estimates is not None
+    assert node.fast.handshakes_completed == 4 and node.modes.state.mode.name == "NORMAL"
+    measured = _measured(fast_sorted, slow_sorted, "immc/kkt", reps)
     assert violations(measured) == []
 
 
@@ -238,6 +279,11 @@ def test_fake_clock_overrun_detected_counted_reported_and_handled() -> None:
     last = timing[-1].values
     assert last["T10ms_Overruns"] >= 1
     assert last["T1ms_Overruns"] >= 44
+    # The node reads them through the scheduler's public counter (ecu/tasks.py).
+    assert rig.sched.overruns(FAST_TASK) == fast["overruns"]
+    assert rig.sched.overruns(SLOW_TASK) == slow["overruns"]
+    with pytest.raises(ConfigError, match="no task named 'ecu_5ms'"):
+        rig.sched.overruns("ecu_5ms")
     assert last["T10ms_ExecP99"] >= 45_000 * 0.99  # the 45 ms instance is in the window
     for bus in (rig.plant.bus, rig.monitor, rig.node.bus):
         bus.shutdown()
@@ -305,7 +351,8 @@ def test_stalled_10ms_task_policy_commands_continue_ramp_to_zero_then_resume() -
     assert stale[-1] == 650 * MS
     by_t = {t: trq for t, trq, *_ in log}
     full = by_t[last_output][0]
-    assert full == pytest.approx((40.0 - 2.0) / 98.0 * 400.0 / 4, abs=0.02)
+    # 40 % pedal below base speed: 40 % of the shared map's 2000 N*m, / i_g 5, / 4 wheels.
+    assert full == pytest.approx(0.40 * 2000.0 / 5.0 / 4, abs=0.02)
     # Ramp to zero at the safe rate while stale (plant receives the frame ~0.2 ms later).
     safe = FastPathParams.load().safe_ramp_rate_nmps * 1e-3
     ramp = [by_t[t][0] for t in sorted(by_t) if stale[0] <= t <= stall[1]]

@@ -1,5 +1,5 @@
-"""`ddev-hil ecu`: unsupported modes fail with one line and exit 2; a short run prints the
-health summary with per-task timing."""
+"""`ddev-hil ecu`: every --dyc/--allocation pair is accepted, unknown ones are one line;
+a short run prints the health summary with per-task timing."""
 
 from __future__ import annotations
 
@@ -8,19 +8,36 @@ import os
 
 import pytest
 
+from dbc.errors import ConfigError
+from ecu.controller import ALLOCATIONS, DYC_MODES
 from tools.cli import main
+from tools.commands.ecu import check_modes
 
 
-@pytest.mark.parametrize(("args", "needle"), [
-    (["--allocation", "as"], "--allocation as: not available yet"),
-    (["--dyc", "immc", "--allocation", "as"], "--allocation as: not available yet"),
+@pytest.mark.parametrize("allocation", ALLOCATIONS)
+@pytest.mark.parametrize("dyc", DYC_MODES)
+def test_every_dyc_and_allocation_is_accepted(dyc: str, allocation: str) -> None:
+    check_modes(dyc, allocation)  # raises for anything ecu.controller cannot build
+
+
+@pytest.mark.parametrize(("dyc", "allocation", "needle"), [
+    ("immc", "qp", "--allocation qp: not one of kkt, as, eeta, cta, even"),
+    ("lqr", "kkt", "--dyc lqr: not one of off, csmc, asmc, immc"),
 ])
-def test_modes_not_wired_yet_exit_2(args: list[str], needle: str,
-                                    capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["ecu", "--bus", "virtual:x", *args]) == 2
-    err = capsys.readouterr().err.strip()
-    assert err.startswith("ddev-hil: error: ") and needle in err
-    assert "\n" not in err
+def test_unknown_mode_is_one_line_config_error(dyc: str, allocation: str, needle: str) -> None:
+    with pytest.raises(ConfigError) as exc:
+        check_modes(dyc, allocation)
+    assert str(exc.value) == needle
+
+
+def test_active_set_run_prints_summary(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["ecu", "--bus", f"virtual:ecuas{os.getpid()}", "--duration", "0.3",
+               "--no-realtime", "--dyc", "immc", "--allocation", "as"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "dyc immc, allocation as" in out
+    summary = json.loads(out[out.index("{"):])
+    assert summary["mode"] == "STANDBY" and summary["ecu_1ms"]["cycles"] > 0
 
 
 @pytest.mark.parametrize(("args", "needle"), [

@@ -12,8 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ecu.allocation.active_set import ActiveSetAllocator
+from ecu.allocation.kkt import kkt_allocate
+from ecu.allocation.problem import AllocationProblem
 from ecu.baseline import DriverDemandController
-from ecu.controller import EstimatingController, build_controller
+from ecu.controller import ALLOCATIONS, DYC_MODES, EstimatingController, build_controller
 from ecu.tasks_io import ControlInputs
 from tools.cli import main
 from tools.rundir import validate_run_dir
@@ -136,3 +139,75 @@ def test_immc_reduces_peak_sideslip_in_sine_with_dwell_on_mu_half(tmp_path: Path
         peaks[dyc] = _peak_beta_deg(out)
     assert peaks["off"] > 25.0  # the test is meaningful: without DYC the car spins
     assert peaks["immc"] < 0.75 * peaks["off"]
+
+
+ALLOC_DATA = Path(__file__).resolve().parent / "data" / "alloc_recorded_problems.npz"
+
+
+def _recorded_problems() -> list[tuple[AllocationProblem, np.ndarray]]:
+    d = np.load(ALLOC_DATA)["problems"]
+    return [(AllocationProblem(tuple(r[0:4]), tuple(r[4:8]), tuple(r[8:12]), tuple(r[12:16]),
+                               tuple(r[16:20]), float(r[20]), float(r[21])), r[22:26])
+            for r in d]
+
+
+def test_active_set_reaches_the_kkt_optimum_on_recorded_closed_loop_problems() -> None:
+    # Oracle: the KKT global optimum recorded from the chain in closed loop
+    # (benchmarks/ecu_record_allocation.py: DLC and sine-with-dwell on mu 0.5, immc).
+    # The active set runs as `--allocation as` does: default gamma, warm-started from the
+    # previous step's solution and working set, in the recorded order.
+    problems = _recorded_problems()
+    assert len(problems) > 1000
+    aset = ActiveSetAllocator()
+    n_attainable = n_active = 0
+    for p, kkt_forces in problems:
+        k = kkt_allocate(p)
+        assert np.allclose(k.forces, kkt_forces, rtol=0.0, atol=1e-9)  # KKT has no state
+        s = aset.allocate(p)
+        lo, hi = np.array(p.lower), np.array(p.upper)
+        u = np.array(s.forces)
+        assert np.all(u >= lo - 1e-9) and np.all(u <= hi + 1e-9)
+        if k.attainable:
+            # Same optimum; the WLS penalty leaves O(1/gamma): measured max 4.8e-7 x bound.
+            scale = max(1.0, float(np.max(np.abs(hi))))
+            assert np.max(np.abs(u - kkt_forces)) <= 1e-5 * scale
+            n_attainable += 1
+            span = np.maximum(hi - lo, 1.0)
+            n_active += bool(np.any((np.abs(u - lo) < 1e-6 * span)
+                                    | (np.abs(u - hi) < 1e-6 * span)))
+    # The comparison means something only if it covers optima on the bounds too.
+    assert n_attainable > 1000 and n_active > 50
+
+
+def _turning(k: int, **kw: object) -> ControlInputs:
+    # 72 km/h, steering 60 deg at the wheel, the car yawing less than the reference asks:
+    # the DYC requests a yaw moment and the stability allocation is used.
+    return _inputs(now_ns=k * 10_000_000, wheel_speed_radps=(64.5,) * 4,
+                   motor_speed_radps=(322.6,) * 4, steer_wheel_rad=1.05, yaw_rate_radps=0.1,
+                   ay_mps2=2.0, accel_pedal=0.4, **kw)
+
+
+@pytest.mark.parametrize("allocation", ALLOCATIONS)
+@pytest.mark.parametrize("dyc", DYC_MODES)
+def test_every_dyc_and_allocation_gives_a_valid_command(dyc: str, allocation: str) -> None:
+    c = build_controller(dyc, allocation)
+    out = None
+    for k in range(40):
+        out = c.step(_turning(k), k * 10_000_000)
+    assert out is not None
+    u = _turning(40)
+    lim, _ = c.baseline.per_wheel_limit_nm(u) if isinstance(c, EstimatingController) else (
+        c.per_wheel_limit_nm(u))
+    assert all(math.isfinite(x) and abs(x) <= lim + 1e-9 for x in out.motor_torque_nm)
+    assert all(math.isfinite(x) and x >= 0.0 for x in out.brake_torque_nm)
+    # The driver's traction demand is delivered (motors, minus what goes to brakes).
+    assert sum(out.motor_torque_nm) > 0.0
+    assert out.alloc_mode == {"even": 0, "cta": 1, "eeta": 2, "kkt": 2, "as": 2}[allocation]
+    assert out.dyc_mode == {"off": 0, "csmc": 1, "asmc": 1, "immc": 2}[dyc]
+    if dyc != "off":
+        assert abs(out.diag.mz_request_nm) > 1.0  # the yaw error is acted on
+    if allocation in ("kkt", "as") and dyc != "off":
+        # Stability allocation: more drive torque on the outside (right, FR/RR) than inside
+        # to turn the car further left.
+        t = out.motor_torque_nm
+        assert t[1] + t[3] > t[0] + t[2]

@@ -10,7 +10,7 @@ import pytest
 
 from dbc.network import load
 from ecu.baseline import BaselineParams, DriverDemandController
-from ecu.baseline_fastpath import FastPath, FastPathParams, Handshake
+from ecu.fastpath import FastPath, FastPathParams, Handshake
 from ecu.modes import (
     DegradedReason,
     EcuMode,
@@ -158,22 +158,40 @@ CTRL = DriverDemandController(BP)
 
 
 def test_accelerator_map_even_split_and_power_limit() -> None:
-    out = CTRL.step(inputs(accel=0.5, speed_radps=10.0), 0)
-    expected = (50.0 - BP.accel_deadband_pct) / (100.0 - BP.accel_deadband_pct) * 400.0 / 4
-    assert out.motor_torque_nm == pytest.approx((expected,) * 4)
+    # The shared pedal map (dbc/pedal_map.toml): T_wheel = p min(2000, 100 kW R / v).
+    pm = BP.pedals
+    out = CTRL.step(inputs(accel=0.5, speed_radps=10.0), 0)  # v = 3.1 m/s: torque limited
+    assert out.motor_torque_nm == pytest.approx((0.5 * 2000.0 / 5.0 / 4,) * 4)
     assert out.brake_torque_nm == (0.0, 0.0, 0.0, 0.0)
+    # 60 rad/s wheel (18.6 m/s, above base speed): the map asks p 100 kW R / v.
+    out = CTRL.step(inputs(accel=0.3, speed_radps=60.0), 0)
+    want = 0.3 * 100e3 * 0.31 / 18.6 / 5.0 / 4
+    assert pm.drive_torque_nm(0.3, 18.6) / 5.0 / 4 == pytest.approx(want)
+    assert out.motor_torque_nm == pytest.approx((want,) * 4)
     # At 100 rad/s wheel speed (500 rad/s motor) full pedal is power limited: P/omega.
     out = CTRL.step(inputs(accel=1.0, speed_radps=100.0), 0)
     assert out.motor_torque_nm[0] == pytest.approx(BP.motor_peak_power_w / 500.0)
-    assert out.diag.torque_limited
-    # Deadband: 1 % pedal is no torque.
-    assert CTRL.step(inputs(accel=0.01), 0).motor_torque_nm == (0.0,) * 4
+
+
+def test_ecu_reads_back_the_torque_the_driver_asked_for() -> None:
+    # Round trip through the bus' pedal positions: the driver model's pedals_for_torque and
+    # the ECU's reading of them use the same PedalMap object type and data file.
+    from plant.driver import load_driver_params
+
+    driver_map = load_driver_params().pedals
+    assert driver_map == BP.pedals
+    for wish, speed_radps in ((600.0, 20.0), (1200.0, 70.0), (-2000.0, 40.0)):
+        v = speed_radps * 0.31
+        acc, brk = driver_map.pedals_for_torque(wish, v)
+        out = CTRL.step(inputs(accel=acc, brake=brk, speed_radps=speed_radps,
+                               charge_power_limit_w=1e6, discharge_power_limit_w=1e6), 0)
+        wheel = sum(out.motor_torque_nm) * BP.gear_ratio - sum(out.brake_torque_nm)
+        assert wheel == pytest.approx(wish, rel=1e-9)
 
 
 def test_brake_blend_regen_first_then_friction() -> None:
-    # 50 % brake: 5 m/s^2 on 1412 kg at R 0.31 m = 2188.6 N*m at the wheels.
-    b = (50.0 - BP.brake_deadband_pct) / (100.0 - BP.brake_deadband_pct)
-    wheel = BP.mass_kg * b * BP.max_decel_mps2 * BP.wheel_radius_m
+    # 50 % brake: half the map's 5000 N*m at the wheels.
+    wheel = 0.5 * BP.pedals.brake_torque_max_nm
     out = CTRL.step(inputs(brake=0.5, accel=0.3, speed_radps=30.0), 0)
     regen_motor = -sum(out.motor_torque_nm)
     friction = sum(out.brake_torque_nm)

@@ -18,7 +18,7 @@ from dbc.lockstep import LockstepNetwork, run_lockstep
 from dbc.network import load
 from dbc.runtime.scheduler import CyclicScheduler, Task
 from ecu.baseline import BaselineParams, DriverDemandController
-from ecu.baseline_fastpath import FastPathParams
+from ecu.fastpath import FastPathParams
 from ecu.modes import DegradedReason, EcuMode, Warn
 from ecu.node import EcuNode
 from ecu.tasks import lockstep_scheduler
@@ -181,8 +181,10 @@ def test_torque_command_every_1ms_with_valid_e2e_and_startup_handshake(rig: Rig)
         assert first_on >= rig.node.fast.p.handshake_disable_frames
         assert all(x == 0 for x in enables[:first_on])
     assert all(rig.plant.inv[w].state is InverterState.RUN for w in WHEELS)
-    # 30 % pedal -> (30-2)/98 of 400 N*m total, even split, reached through the rate limit.
-    expected = (30.0 - 2.0) / 98.0 * 400.0 / 4
+    # 30 % pedal -> 30 % of the shared map's 2000 N*m at the wheels below base speed (the
+    # double is at a few m/s), / i_g 5, even split, reached through the rate limit.
+    assert rig.plant.v_mps < 15.0  # below base speed 100 kW R / 2000 N*m = 15.5 m/s
+    expected = 0.30 * 2000.0 / 5.0 / 4
     assert log[-1][1] == pytest.approx((expected,) * 4, abs=0.01)
     # Rate limit: no command step above torque_rate_limit * 1 ms (+ DBC quantisation).
     lim = FastPathParams.load().torque_rate_limit_nmps * 1e-3 + 0.011
@@ -228,7 +230,8 @@ def test_one_inverter_lost_degraded_yaw_neutral_reallocation(rig: Rig) -> None:
     assert st.reason is DegradedReason.INV_TIMEOUT
     assert st.excluded_mask == 0b0001
     rig.run_to(rig.t + 200 * MS)
-    total = (30.0 - 2.0) / 98.0 * 400.0
+    assert rig.plant.v_mps < 15.0  # below base speed: the shared pedal map gives p 2000 N*m
+    total = 0.30 * 2000.0 / 5.0
     t = rig.plant.cmd_log[-1][1]
     en = rig.plant.cmd_log[-1][2]
     assert t[0] == 0.0 and en[0] == 0

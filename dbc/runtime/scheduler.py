@@ -325,6 +325,10 @@ class CyclicScheduler:
             raise ConfigError(f"scheduler has no task named {name!r}")
         return self._by_name[name]
 
+    def overruns(self, name: str) -> int:
+        """The task's overrun counter (cheap: no percentiles computed, unlike stats())."""
+        return self._state(name).overruns
+
     def task_stats(self, name: str) -> dict[str, object]:
         """`stats()[name]`, with a ConfigError naming the task if it does not exist."""
         self._state(name)

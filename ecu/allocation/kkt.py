@@ -274,6 +274,18 @@ def kkt_allocate(p: AllocationProblem, *, tol: float = 1e-7, yaw_first: bool = T
     return AllocationResult(tuple(u), fx_got, mz_got, attainable, cost, count)
 
 
+class KktAllocator:
+    """`kkt_allocate` with fixed options behind the chain's `StabilityAllocator` seam
+    (stateless: the result never depends on what ran before)."""
+
+    def __init__(self, tol: float = 1e-7, yaw_first: bool = True) -> None:
+        self.tol = tol
+        self.yaw_first = yaw_first
+
+    def allocate(self, p: AllocationProblem) -> AllocationResult:
+        return kkt_allocate(p, tol=self.tol, yaw_first=self.yaw_first)
+
+
 def quadratic_boundary_minimum(A: np.ndarray, g: np.ndarray, M: np.ndarray, delta: float
                                ) -> np.ndarray:
     """Global minimiser of 0.5 y^T A y + g^T y on the ellipsoid y^T M y = delta^2 (M > 0,

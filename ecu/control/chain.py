@@ -5,8 +5,9 @@ motor torque requests for the 1 ms fast path (ecu.fastpath) and friction-brake r
 Pure: no I/O, time enters only as dt.
 
 Energy allocation = the chosen longitudinal allocator (EETA, CTA or even) plus the DYC yaw
-moment as a left/right difference; stability allocation = the KKT global optimum of tyre
-workload for (F_x demand, M_z request) with motors as actuators (a failed motor fixed at 0).
+moment as a left/right difference; stability allocation = the optimum of tyre
+workload for (F_x demand, M_z request) with motors as actuators (a failed motor fixed at 0),
+by the KKT global method (default) or the active set (`stability=ActiveSetAllocator()`).
 Braking force the motors cannot give in stability allocation goes to the friction brakes,
 front share beta_I(z). The arbitration blends the two (ecu.control.arbitration).
 
@@ -23,9 +24,9 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-from ecu.allocation.kkt import kkt_allocate
+from ecu.allocation.kkt import KktAllocator
 from ecu.allocation.longitudinal import LongitudinalSplit, beta_ideal, braking_rate
-from ecu.allocation.problem import build_problem
+from ecu.allocation.problem import AllocationProblem, AllocationResult, build_problem
 from ecu.control.arbitration import Arbiter, ArbitrationInputs, add_yaw_moment, blend_forces
 from ecu.control.dyc import DycInputs, DycMode, DycOutput, YawMomentController
 from ecu.control.params import ControlParams, VehicleCalib
@@ -35,6 +36,13 @@ from ecu.control.reference import ReferenceModel, ReferenceOutput
 class LongitudinalAllocator(Protocol):
     def allocate(self, fx_demand: float, speed: float, mu: float, dt: float
                  ) -> LongitudinalSplit: ...
+
+
+class StabilityAllocator(Protocol):
+    """Solves the stability allocation problem (ecu.allocation.problem): the KKT global
+    method (`KktAllocator`, default) or the active set (`ActiveSetAllocator`)."""
+
+    def allocate(self, p: AllocationProblem) -> AllocationResult: ...
 
 
 @dataclass(frozen=True)
@@ -81,8 +89,12 @@ class ControlChain:
     """Holds the stateful parts (reference lag, ASMC gain, split hysteresis, arbitration)."""
 
     def __init__(self, veh: VehicleCalib, par: ControlParams, mode: DycMode,
-                 energy: LongitudinalAllocator) -> None:
+                 energy: LongitudinalAllocator,
+                 stability: StabilityAllocator | None = None) -> None:
         self.veh, self.par = veh, par
+        self.stability: StabilityAllocator = stability if stability is not None else (
+            KktAllocator(par.allocation.bound_tolerance,
+                         par.allocation.priority_yaw_first >= 0.5))
         self.reference = ReferenceModel(veh, par.reference)
         self.dyc = YawMomentController(veh, par.dyc, mode, par.reference.min_speed)
         self.energy = energy
@@ -125,12 +137,11 @@ class ControlChain:
             workload = max(workload, math.hypot(self._forces[i], inp.fy[i]) / grip)
         blend = self.arbiter.step(ArbitrationInputs(inp.yaw_rate - ref.yaw_rate,
                                                     inp.sideslip, workload), dt)
-        # Stability path (only while it is blended in): KKT with the motors; braking force
-        # they cannot give goes to the friction brakes.
+        # Stability path (only while it is blended in): KKT (or active set) with the motors;
+        # braking force they cannot give goes to the friction brakes.
         motor_s, friction_s = motor_e, friction_e
         if blend > 0.0:
-            alloc = kkt_allocate(problem, tol=par.allocation.bound_tolerance,
-                                 yaw_first=par.allocation.priority_yaw_first >= 0.5)
+            alloc = self.stability.allocate(problem)
             motor_s = alloc.forces
             missing = max(0.0, alloc.fx - inp.fx_demand)  # braking force not delivered
             beta = beta_ideal(veh, braking_rate(veh, missing))

@@ -182,27 +182,12 @@ class ArbitrationParams:
 
 
 @dataclass(frozen=True)
-class FastPathParams:
-    slip_max_traction: float  # 1
-    slip_max_braking: float  # 1
-    slip_target_fraction: float  # 1
-    slip_gain: float  # N*m per unit slip per step
-    slip_recovery_rate: float  # N*m/s
-    slip_speed_eps: float  # m/s
-    torque_rate_max: float  # N*m/s
-    stale_hold: float  # s
-    stale_ramp: float  # s
-    safe_ramp_rate: float  # N*m/s
-
-
-@dataclass(frozen=True)
 class ControlParams:
     reference: ReferenceParams
     dyc: DycParams
     allocation: AllocationParams
     eeta: EetaParams
     arbitration: ArbitrationParams
-    fastpath: FastPathParams
 
 
 def _specs(**ranges: tuple[str, float, float]) -> tuple[Spec, ...]:
@@ -237,12 +222,6 @@ _CONTROL_SPECS: dict[str, tuple[type, tuple[Spec, ...]]] = {
         sideslip_on=("rad", 0.0, 0.5), sideslip_off=("rad", 0.0, 0.5),
         workload_on=("1", 0.0, 1.5), workload_off=("1", 0.0, 1.5),
         off_dwell=("s", 0.0, 10.0), blend_time=("s", 0.001, 5.0))),
-    "fastpath": (FastPathParams, _specs(
-        slip_max_traction=("1", 0.01, 0.5), slip_max_braking=("1", 0.01, 0.5),
-        slip_target_fraction=("1", 0.1, 1.0), slip_gain=("N*m", 0.0, 1e6),
-        slip_recovery_rate=("N*m/s", 0.0, 1e6), slip_speed_eps=("m/s", 0.05, 5.0),
-        torque_rate_max=("N*m/s", 1.0, 1e6), stale_hold=("s", 0.001, 1.0),
-        stale_ramp=("s", 0.001, 2.0), safe_ramp_rate=("N*m/s", 1.0, 1e6))),
 }
 
 
@@ -263,7 +242,6 @@ def load_control(path: Path = CONTROL_FILE) -> ControlParams:
         ("dyc", "weight_p_beta_lo", "weight_p_beta_hi"),
         ("eeta", "regen_fade_speed_lo", "regen_fade_speed_hi"),
         ("eeta", "band_z_lo", "band_z_hi"),
-        ("fastpath", "stale_hold", "stale_ramp"),
     ]
     for sec, lo_key, hi_key in pairs:
         lo = getattr(getattr(out, sec), lo_key)

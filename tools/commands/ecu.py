@@ -4,8 +4,8 @@ The 1 ms task (RX supervision, modes, fast path, ECU_TorqueCmd) runs in the main
 the 10 ms task (control seam, ECU_BrakeCmd and diagnostics) in its own thread (docs/ecu.md).
 Prints a health line every `health_period` (ecu/params/ecu_node.toml) and a timing summary
 at the end. Ctrl-C stops cleanly (exit 0 after the summary). `--dyc off --allocation even` is the
-driver-demand baseline; the other choices run ecu.controller (estimation + DYC +
-allocation); `--allocation as` is not wired yet and fails with exit 2.
+driver-demand baseline; every other combination runs ecu.controller (estimation + DYC +
+allocation: kkt, as = active set, eeta, cta, even).
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ from ecu.controller import ALLOCATIONS, DYC_MODES, build_controller
 from ecu.node import EcuNode
 from ecu.tasks import RealtimeRunner
 
-DYC_CHOICES = ("off", "csmc", "asmc", "immc")
-ALLOC_CHOICES = ("kkt", "as", "eeta", "cta", "even")
+DYC_CHOICES = DYC_MODES
+ALLOC_CHOICES = ALLOCATIONS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -37,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dyc", choices=DYC_CHOICES, default="off",
                    help="direct yaw-moment control (default off)")
     p.add_argument("--allocation", choices=ALLOC_CHOICES, default="even",
-                   help="torque allocation (default even; 'as' not wired yet)")
+                   help="torque allocation (default even; as = active set)")
     p.add_argument("--time-scale", type=float, default=1.0,
                    help="K wall seconds per scenario second (>= 1; default 1)")
     p.add_argument("--duration", type=float, default=None,
@@ -48,13 +48,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def check_modes(dyc: str, allocation: str) -> None:
-    """One-line ConfigError for the choices whose modules are not in the ECU node yet."""
+    """One-line ConfigError for a choice ecu.controller does not know."""
     if dyc not in DYC_MODES:
         raise ConfigError(f"--dyc {dyc}: not one of {', '.join(DYC_MODES)}")
     if allocation not in ALLOCATIONS:
-        raise ConfigError(f"--allocation {allocation}: not available yet: the active-set "
-                          "allocator is not wired into the control chain; use one of "
-                          f"{', '.join(ALLOCATIONS)}")
+        raise ConfigError(f"--allocation {allocation}: not one of {', '.join(ALLOCATIONS)}")
 
 
 def summary(runner: RealtimeRunner, node: EcuNode) -> dict[str, object]:
