@@ -1,7 +1,7 @@
 """A minimal stand-in for the ECU, for plant-only runs and tests: the driver's torque split
 evenly to the four motors. It is not the supervisory ECU (that lives in `ecu/`, which the
 plant never imports); it only closes the loop pedal → torque the way the ECU's pedal
-interpretation does, with the shared `PedalMap` of `plant/params/driver.toml`.
+interpretation does, with the shared `PedalMap` of `dbc/pedal_map.toml`.
 
 Every 1 ms: decode SNS_DriverInput and SNS_WheelSpeed (own Receiver), total wheel torque
 T = PedalMap.drive_torque_nm(accelerator, v) with v = R × mean wheel speed, per motor T/(4 i_g),
