@@ -32,7 +32,7 @@ proven equal to cantools by tests/test_codec.py (hypothesis).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,6 +43,8 @@ from dbc.errors import DbcError
 from dbc.network import COUNTER_SIGNAL, CRC_SIGNAL, E2E_SIGNALS, MessageInfo, Network, load
 
 Value = float | int | str
+
+_new_message = object.__new__
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,7 +66,7 @@ class _Sig:
 class _Layout:
     """Compiled bit layout of one message (the application signals only)."""
 
-    __slots__ = ("fast", "info", "length", "names", "sigs")
+    __slots__ = ("_pack_fast", "_unpack_fast", "fast", "info", "length", "names", "sigs")
 
     def __init__(self, info: MessageInfo) -> None:
         self.info = info
@@ -86,6 +88,16 @@ class _Layout:
                              s.is_float))
         self.sigs: tuple[_Sig, ...] = tuple(sigs)
         self.names = frozenset(x.name for x in sigs)
+        # Compiled on first use (a session uses about half of the messages, and compiling
+        # all of them would cost start-up time for nothing).
+        self._pack_fast: Callable[[Mapping[str, Value]], int | None] | None = None
+        self._unpack_fast: Callable[[bytes | bytearray], dict[str, float]] | None = None
+
+    def _build(self) -> tuple[Callable[[Mapping[str, Value]], int | None],
+                              Callable[[bytes | bytearray], dict[str, float]]]:
+        fns = _compile(self.info.name, self.sigs)
+        self._pack_fast, self._unpack_fast = fns
+        return fns
 
     # -- encoding -----------------------------------------------------------------------
     def raw_values(self, values: Mapping[str, Value]) -> dict[str, int | float]:
@@ -136,6 +148,16 @@ class _Layout:
                        "(every signal must be given)")
 
     def pack(self, values: Mapping[str, Value]) -> bytearray:
+        fast = self._pack_fast
+        if fast is None and self.fast:
+            fast = self._build()[0]
+        if fast is not None:
+            # The compiled packer covers every valid numeric input; None (a label, a
+            # missing/unknown name, a value out of range, a non-number) goes through the
+            # checked path below, which encodes labels and raises the precise error.
+            acc = fast(values)
+            if acc is not None:
+                return bytearray(acc.to_bytes(self.length, "little"))
         raws = self.raw_values(values)
         if self.fast:
             acc = 0
@@ -151,19 +173,66 @@ class _Layout:
 
     # -- decoding -----------------------------------------------------------------------
     def unpack(self, data: bytes | bytearray) -> dict[str, float]:
+        fast = self._unpack_fast
+        if fast is not None:
+            return fast(data)
         if self.fast:
-            acc = int.from_bytes(data, "little")
-            out: dict[str, float] = {}
-            for s in self.sigs:
-                r = (acc >> s.shift) & s.mask
-                if s.signed and r > s.raw_hi:
-                    r -= s.mask + 1
-                out[s.name] = r * s.scale + s.offset
-            return out
+            return self._build()[1](data)
         decoded = self.info.ct.decode(bytes(data), decode_choices=False, scaling=True,
                                       allow_truncated=False, allow_excess=False)
         assert isinstance(decoded, dict)
         return {k: float(v) for k, v in decoded.items() if k not in E2E_SIGNALS}  # type: ignore[arg-type]
+
+
+def _literal(x: float | int) -> str:
+    """Python source for a constant that reads back to the identical object value (repr of
+    a finite float round-trips exactly; ints stay ints so `r * scale + offset` keeps the
+    same types as the generic loop and cantools)."""
+    if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
+        raise DbcError(f"codec: cannot compile constant {x!r}")
+    return repr(x)
+
+
+def _compile(name: str, sigs: tuple[_Sig, ...]
+             ) -> tuple[Callable[[Mapping[str, Value]], int | None],
+                        Callable[[bytes | bytearray], dict[str, float]]]:
+    """Straight-line pack/unpack functions for one fast-path message (generated source,
+    constants inlined). They do exactly the arithmetic of `_Layout.raw_values`/`pack`/
+    `unpack` (same expressions, same operand order, so the same floats and bytes); the
+    packer returns None instead of raising, and the caller then takes the checked path.
+    tests/test_codec.py proves them equal to cantools (hypothesis)."""
+    n = len(sigs)
+    pack = ["def pack(values):",
+            f"    if len(values) != {n}:",
+            "        return None",
+            "    try:"]
+    acc_terms = []
+    for i, s in enumerate(sigs):
+        pack.append(f"        v{i} = values[{s.name!r}]")
+    for i, s in enumerate(sigs):
+        # Same test as raw_values (chained comparison; false for NaN, TypeError for text).
+        pack.append(f"        if not ({_literal(s.lo)} <= v{i} <= {_literal(s.hi)}):")
+        pack.append("            return None")
+        pack.append(f"        r{i} = round((v{i} - {_literal(s.offset)}) / {_literal(s.scale)})")
+        pack.append(f"        if not ({s.raw_lo} <= r{i} <= {s.raw_hi}):")
+        pack.append("            return None")
+        acc_terms.append(f"((r{i} & {s.mask}) << {s.shift})")
+    pack.append(f"        return {' | '.join(acc_terms) if acc_terms else '0'}")
+    pack.append("    except (KeyError, TypeError, ValueError, OverflowError):")
+    pack.append("        return None")
+    unpack = ["def unpack(data):", "    acc = int.from_bytes(data, 'little')"]
+    items = []
+    for i, s in enumerate(sigs):
+        unpack.append(f"    r{i} = (acc >> {s.shift}) & {s.mask}")
+        if s.signed:
+            unpack.append(f"    if r{i} > {s.raw_hi}:")
+            unpack.append(f"        r{i} -= {s.mask + 1}")
+        items.append(f"{s.name!r}: r{i} * {_literal(s.scale)} + {_literal(s.offset)}")
+    unpack.append("    return {" + ", ".join(items) + "}")
+    namespace: dict[str, Any] = {"round": round, "len": len}
+    source = "\n".join(pack) + "\n\n" + "\n".join(unpack) + "\n"
+    exec(compile(source, f"<codec {name}>", "exec"), namespace)
+    return namespace["pack"], namespace["unpack"]
 
 
 class _Layouts:
@@ -195,6 +264,24 @@ class Decoded:
         return self.e2e is None or self.e2e.usable
 
 
+_DECODED_SLOTS: tuple[Callable[[Decoded, Any], None], ...] = tuple(
+    Decoded.__dict__[f].__set__ for f in ("name", "frame_id", "values", "e2e"))
+
+
+def _decoded(name: str, frame_id: int, values: dict[str, float],
+             e2e: E2EStatus | None) -> Decoded:
+    """`Decoded(name, frame_id, values, e2e)` without the frozen dataclass's per-field
+    object.__setattr__ calls (one per received frame): the slot descriptors set the same
+    fields, and the instance is as immutable as any other afterwards."""
+    d: Decoded = _new_message(Decoded)
+    set_name, set_id, set_values, set_e2e = _DECODED_SLOTS
+    set_name(d, name)
+    set_id(d, frame_id)
+    set_values(d, values)
+    set_e2e(d, e2e)
+    return d
+
+
 class Encoder:
     """Sending side of one node: encodes by name and keeps one alive counter per message.
 
@@ -218,14 +305,23 @@ class Encoder:
         """Build the protected frame of message `name` (see the module docstring)."""
         data = self.encode_data(name, values)
         info = self._layouts[name].info
-        return can.Message(
-            timestamp=0.0 if now_ns is None else now_ns / 1e9,
-            arbitration_id=info.frame_id,
-            is_extended_id=info.is_extended,
-            is_fd=info.is_fd,
-            bitrate_switch=info.bitrate_switch,
-            data=data,
-        )
+        # The attributes can.Message(timestamp=..., arbitration_id=..., is_extended_id=...,
+        # is_fd=..., bitrate_switch=..., data=data) sets, without its argument handling
+        # (this runs for every frame sent; test_codec checks the two are equal).
+        msg: can.Message = _new_message(can.Message)
+        msg.timestamp = 0.0 if now_ns is None else now_ns / 1e9
+        msg.arbitration_id = info.frame_id
+        msg.is_extended_id = info.is_extended
+        msg.is_remote_frame = False
+        msg.is_error_frame = False
+        msg.channel = None
+        msg.dlc = len(data)
+        msg.data = data
+        msg.is_fd = info.is_fd
+        msg.is_rx = True
+        msg.bitrate_switch = info.bitrate_switch
+        msg.error_state_indicator = False
+        return msg
 
     def encode_data(self, name: str, values: Mapping[str, Value]) -> bytearray:
         """Payload bytes only (counter advanced, CRC applied)."""
@@ -256,6 +352,9 @@ class Receiver:
         self._layouts = _Layouts.of(self.net)
         self._by_id = {(lay.info.frame_id, lay.info.is_extended): lay
                        for lay in self._layouts.values()}
+        # Split by ID format: an int key is cheaper than a (id, extended) tuple per frame.
+        self._by_std = {fid: lay for (fid, ext), lay in self._by_id.items() if not ext}
+        self._by_ext = {fid: lay for (fid, ext), lay in self._by_id.items() if ext}
         names: set[str] = set()
         if node is not None:
             names |= {m.name for m in self.net.received_by(node)}
@@ -283,20 +382,22 @@ class Receiver:
 
     def decode(self, msg: can.Message, now_ns: int | None = None) -> Decoded:
         """Decode one frame; `now_ns` defaults to the frame's timestamp."""
-        layout = self._by_id.get((msg.arbitration_id, msg.is_extended_id))
+        layout = (self._by_std if not msg.is_extended_id else self._by_ext).get(
+            msg.arbitration_id)
         if layout is None:
             raise DbcError(f"{self.net.path}: unknown frame ID 0x{msg.arbitration_id:X}")
         info = layout.info
         data = msg.data
-        t = round(msg.timestamp * 1e9) if now_ns is None else now_ns
         if info.e2e is None:
             if len(data) != layout.length:
                 raise DbcError(f"message {info.name}: {len(data)} data bytes, DBC says "
                                f"{layout.length}")
-            return Decoded(info.name, info.frame_id, layout.unpack(data), None)
-        status = self.state(info.name).check(data, t)
+            return _decoded(info.name, info.frame_id, layout.unpack(data), None)
+        t = round(msg.timestamp * 1e9) if now_ns is None else now_ns
+        st = self._rx.get(info.name)
+        status = (st if st is not None else self.state(info.name)).check(data, t)
         values = layout.unpack(data) if len(data) == layout.length else {}
-        return Decoded(info.name, info.frame_id, values, status)
+        return _decoded(info.name, info.frame_id, values, status)
 
     def check_timeout(self, now_ns: int) -> dict[str, E2EStatus]:
         """TIMEOUT / NO_NEW_DATA / OK per supervised message at `now_ns` (see RxState)."""

@@ -118,8 +118,8 @@ def compute_crc(cfg: E2EConfig, data: bytes | bytearray) -> int:
     """The E2E CRC of `data` (byte 0, the CRC byte itself, is skipped)."""
     crc = cfg.crc_start
     table = _TABLE
-    for i in range(1, len(data)):
-        crc = table[crc ^ data[i]]
+    for b in data[1:]:  # iterating a slice beats indexing (this runs for every frame)
+        crc = table[crc ^ b]
     return crc
 
 
@@ -146,13 +146,21 @@ class E2EStatus(enum.Enum):
     NO_NEW_DATA = "NO_NEW_DATA"  # check_timeout: nothing new since the last call, still in time
     TIMEOUT = "TIMEOUT"
 
+    # Identity hash (C slot) instead of Enum's Python-level hash of the name: statuses key
+    # the per-frame counters. Enum equality is identity, so this is consistent; iteration
+    # order of sets of members was never defined (the name hash is salted per process).
+    __hash__ = object.__hash__
+
     @property
     def usable(self) -> bool:
         """True when the frame's data may be used by the application."""
-        return self in _USABLE
+        return self._usable  # type: ignore[attr-defined]
 
 
 _USABLE = frozenset({E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.OK_SOME_LOST})
+for _status in E2EStatus:
+    # Plain attribute for the per-frame test in RxState.check (no property call).
+    _status._usable = _status in _USABLE  # type: ignore[attr-defined]
 
 
 class TxCounter:
@@ -223,7 +231,7 @@ class RxState:
         """Check one received frame; update the reference counter only if it is accepted."""
         status = self._check(data)
         self.counts[status] += 1
-        if status in _USABLE:
+        if status._usable:  # type: ignore[attr-defined]
             self.last_ok_ns = now_ns
             self._new_since_poll = True
         return status

@@ -374,6 +374,19 @@ class LockstepNetwork:
         self._buses.remove(bus)
         self._names.discard(bus.name)
 
+    def close(self) -> None:
+        """Shut down every node still connected (they leave the bus with their unsent
+        frames); the network can be played on and reconnected afterwards. Also the exit of
+        `with LockstepNetwork(...) as net:`."""
+        for bus in list(self._buses):
+            bus.shutdown()
+
+    def __enter__(self) -> LockstepNetwork:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def add_listener(self, listener: Callable[[can.Message], object]) -> None:
         """Call `listener(msg)` for every delivered frame (e.g. a can.CanutilsLogWriter)."""
         self._listeners.append(listener)
@@ -413,7 +426,10 @@ class LockstepNetwork:
                 f"frame 0x{msg.arbitration_id:X} (must be an integer number of ns > 0)"
             )
         snap = _snapshot(msg, self.channel)
-        frame: _Frame = (arbitration_key(msg), self._seq, snap, self._now, duration)
+        # arbitration_key inlined for the common case (standard ID, not remote).
+        key = (msg.arbitration_id << 21 if not (msg.is_extended_id or msg.is_remote_frame)
+               else arbitration_key(msg))
+        frame: _Frame = (key, self._seq, snap, self._now, duration)
         self._seq += 1
         self._queued += 1
         if isinstance(txq, list):

@@ -34,8 +34,17 @@ def make_network(net: Network | None = None) -> LockstepNetwork:
     if bitrate is None:
         raise DbcError(f"{n.path}: no Baudrate attribute; the lockstep bus needs the bit rate")
 
+    # The duration depends only on the frame's shape (payload length, ID format, FD, BRS,
+    # remote): memoised per shape, as this runs for every frame sent.
+    memo: dict[int, int] = {}
+
     def duration(msg: can.Message) -> int:
-        return frame_duration_ns(msg, bitrate, data_bitrate)
+        key = (len(msg.data) | (msg.is_extended_id << 8) | (msg.is_fd << 9)
+               | (bool(msg.bitrate_switch) << 10) | (msg.is_remote_frame << 11))
+        ns = memo.get(key)
+        if ns is None:
+            ns = memo[key] = frame_duration_ns(msg, bitrate, data_bitrate)
+        return ns
 
     return LockstepNetwork(bitrate=bitrate, data_bitrate=data_bitrate,
                            frame_duration_ns=duration)
@@ -75,10 +84,12 @@ class LockstepPlant:
         return bus
 
     def close(self) -> None:
-        """Shut down every bus endpoint of the session."""
+        """Shut down every bus endpoint of the session, including nodes a caller connected
+        through `network.connect` directly."""
         for bus in self._buses:
             bus.shutdown()
         self._buses.clear()
+        self.network.close()
 
     def __enter__(self) -> LockstepPlant:
         return self

@@ -255,3 +255,73 @@ def test_generic_path_matches_cantools_bytes() -> None:
     ref = info.ct.encode({"Mode": 2, "Speed": -12.5, "Gain": 1.25, CRC_SIGNAL: data[0],
                           COUNTER_SIGNAL: data[1] & 0xF})
     assert bytes(data) == ref
+
+
+_MSG_SLOTS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame",
+              "is_error_frame", "channel", "dlc", "data", "is_fd", "is_rx", "bitrate_switch",
+              "error_state_indicator")
+
+
+@SETTINGS
+@given(message_values(), st.integers(0, 10**12))
+def test_encoded_message_is_what_can_message_builds(
+        mv: tuple[MessageInfo, dict[str, float]], now_ns: int) -> None:
+    """Encoder.encode fills the can.Message fields itself (speed); oracle: the constructor."""
+    import can
+
+    info, values = mv
+    msg = Encoder().encode(info.name, values, now_ns=now_ns)
+    ref = can.Message(timestamp=now_ns / 1e9, arbitration_id=info.frame_id,
+                      is_extended_id=info.is_extended, is_fd=info.is_fd,
+                      bitrate_switch=info.bitrate_switch, data=bytes(msg.data))
+    assert [getattr(msg, a) for a in _MSG_SLOTS] == [getattr(ref, a) for a in _MSG_SLOTS]
+    assert type(msg.data) is bytearray
+
+
+@SETTINGS
+@given(message_values(), st.data())
+def test_compiled_pack_equals_checked_path_for_odd_inputs(
+        mv: tuple[MessageInfo, dict[str, float]], data: st.DataObject) -> None:
+    """The generated packer must give the bytes of the checked loop (raw_values + shifts)
+    for ints, bools, numpy scalars and labels, and refuse (fall back) for the rest."""
+    import numpy as np
+
+    from dbc.codec import _Layouts
+
+    info, values = mv
+    lay = _Layouts.of(NET)[info.name]
+    odd: dict[str, Any] = {}
+    for sig in info.ct.signals:
+        if sig.name not in values:
+            continue
+        v = values[sig.name]
+        kind = data.draw(st.sampled_from(("float", "numpy", "int", "label")))
+        if kind == "numpy":
+            v = np.float64(v)
+        elif kind == "int" and float(v).is_integer():
+            v = True if v == 1 and data.draw(st.booleans()) else int(v)
+        elif kind == "label" and sig.choices and int(v) in sig.choices and float(v).is_integer():
+            v = str(sig.choices[int(v)])
+        odd[sig.name] = v
+    raws = lay.raw_values(odd)
+    acc = 0
+    for s in lay.sigs:
+        acc |= (int(raws[s.name]) & s.mask) << s.shift
+    assert bytes(lay.pack(odd)) == acc.to_bytes(lay.length, "little")
+
+
+def test_compiled_pack_refuses_what_the_checked_path_refuses() -> None:
+    """Strict ranges still raise through the compiled packer (never wrap): one step past
+    each limit of every signal of every message, and non-numbers."""
+    from dbc.codec import _Layouts
+
+    layouts = _Layouts.of(NET)
+    for info in NET.messages:
+        lay = layouts[info.name]
+        base = _full_ranges(info)
+        assert lay._pack_fast is None or lay.fast
+        for s in lay.sigs:
+            step = abs(s.scale)
+            for bad in (s.lo - step, s.hi + step, math.nan, math.inf, "NOPE", None):
+                with pytest.raises(DbcError, match=f"signal {s.name}"):
+                    lay.pack(dict(base, **{s.name: bad}))

@@ -9,6 +9,7 @@ from collections.abc import Callable
 
 import can
 import pytest
+from lockstep_teardown import close_lockstep_networks  # noqa: F401 (autouse fixture)
 
 from dbc.errors import BusError, ConfigError
 from dbc.lockstep import (
@@ -413,3 +414,14 @@ def test_memory_stays_bounded_over_a_long_run() -> None:
     # 4000 more frames and task instances between the two readings: one leaked int per
     # frame added 165 kB in a mutation check; allow a few kB of interpreter noise.
     assert second - first < 8_000, (first, second)
+
+
+def test_close_shuts_every_node_down_and_frees_the_names() -> None:
+    with LockstepNetwork(bitrate=500_000) as net:
+        a, b = net.connect("a"), net.connect("b")
+        a.send(frame(0x10))
+    assert a._is_shutdown and b._is_shutdown
+    assert net.stats()["pending"] == 0  # a's unsent frame left with it
+    with pytest.raises(can.CanOperationError, match="shut down"):
+        a.send(frame(0x10))
+    assert net.connect("a") is not a  # names are free again

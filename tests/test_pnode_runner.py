@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from lockstep_teardown import close_lockstep_networks  # noqa: F401 (autouse fixture)
 
 from dbc.runtime import CyclicScheduler
 from plant.nodes.inverter_logic import InverterParams

@@ -18,6 +18,8 @@ import can
 import cantools
 import pytest
 from cantools.logreader import Parser
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from test_tools_synthetic import shared_run
 
 from dbc.codec import Receiver
@@ -169,6 +171,72 @@ def test_all_numeric_rows_fast_path_checks_too(tmp_path: Path) -> None:
             w.write_row(bad)
     w.close()
     assert (tmp_path / "n.csv").read_text() == "t_s,a,b\n0.0,1,0.1\n1.0,1e+308,1e+308\n"
+
+
+_SLOTS = ("timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame",
+          "channel", "dlc", "data", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator")
+
+
+@st.composite
+def data_frames(draw: st.DrawFn) -> can.Message:
+    ext = draw(st.booleans())
+    fd = draw(st.booleans())
+    n = draw(st.sampled_from((0, 1, 8, 12, 16, 64) if fd else range(9)))
+    return can.Message(
+        timestamp=draw(st.integers(0, 10**12)) / 1e6,
+        arbitration_id=draw(st.integers(0, (1 << 29) - 1 if ext else 0x7FF)),
+        is_extended_id=ext, is_fd=fd, bitrate_switch=fd and draw(st.booleans()),
+        error_state_indicator=fd and draw(st.booleans()),
+        data=draw(st.binary(min_size=n, max_size=n)))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(data_frames(), min_size=1, max_size=5))
+def test_bus_log_writer_fast_path_equals_candump_line(frames: list[can.Message]) -> None:
+    """Oracle: candump_line (itself checked against can-utils and cantools above). Frames
+    of the same shape repeat so the per-shape prefix cache is exercised; the parsed-back
+    message has exactly the fields can.Message(...) sets."""
+    import io
+
+    w = BusLogWriter(os.devnull)
+    w._f = io.StringIO()
+    for msg in frames + frames:
+        w.write(msg)
+    text = w._f.getvalue()
+    assert text == "".join(candump_line(m) + "\n" for m in frames + frames)
+    for line, msg in zip(text.splitlines(), frames, strict=False):
+        back = parse_candump_line(line)
+        ref = can.Message(timestamp=float(line[1:18]), arbitration_id=msg.arbitration_id,
+                          is_extended_id=msg.is_extended_id, is_fd=msg.is_fd,
+                          bitrate_switch=msg.bitrate_switch,
+                          error_state_indicator=msg.error_state_indicator,
+                          data=bytes(msg.data), channel="can0")
+        assert [getattr(back, a) for a in _SLOTS] == [getattr(ref, a) for a in _SLOTS]
+        assert type(back.data) is bytearray
+
+
+def test_csv_fast_path_writes_what_the_cell_path_writes(tmp_path: Path) -> None:
+    """Rows mixing floats, ints, bools and numpy scalars: the %-format fast path must give
+    the text of _cell for every row (bools as 1/0, numpy scalars as plain numbers)."""
+    import numpy as np
+
+    from tools.rundir import _cell
+
+    rows = [(0.1, 2, -3.5e-300), (True, 1.0, 2.0), (np.float64(0.25), np.int64(7), 1.0),
+            (1e22, -0.0, 123456789.123456789), (np.float32(0.1), False, 5)]
+    w = CsvWriter(tmp_path / "m.csv", ("a", "b", "c"))
+    for row in rows:
+        w.write_row(row)
+    w.close()
+    expected = "a,b,c\n" + "".join(",".join(map(_cell, r)) + "\n" for r in rows)
+    assert (tmp_path / "m.csv").read_text() == expected
+    t = read_csv(tmp_path / "m.csv")
+    assert t["a"] == [float(_cell(r[0])) for r in rows]
+    # The numeric reader's errors name line and column like the general one.
+    with open(tmp_path / "m.csv", "a") as f:
+        f.write("1.0,x,2.0\n")
+    with pytest.raises(RunDirError, match=r"m.csv:7: column b = 'x' is not a number"):
+        read_csv(tmp_path / "m.csv")
 
 
 def test_out_dir_checks_write_nothing(tmp_path: Path) -> None:

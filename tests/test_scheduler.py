@@ -52,6 +52,10 @@ def test_self_overrun_skip_policy_exact() -> None:
     assert sched.recent_samples("t")[0] == [300 * US, 2500 * US, 300 * US, 300 * US, 300 * US]
     with pytest.raises(ConfigError, match="no task named 'u'"):
         sched.recent_samples("u")
+    # The cheap accessor agrees with the full statistics.
+    assert sched.overruns("t") == 2
+    with pytest.raises(ConfigError, match="no task named 'u'"):
+        sched.overruns("u")
 
 
 def test_self_overrun_catch_up_policy_exact() -> None:

@@ -85,6 +85,8 @@ _CANDUMP_RE: Final = re.compile(
     r"^\((?P<ts>\d+\.\d{6})\) (?P<iface>\S+) (?P<id>[0-9A-F]{3}|[0-9A-F]{8})"
     r"#(?:(?P<fd>#(?P<flags>[0-9A-F]))(?P<fddata>(?:[0-9A-F]{2})*)"
     r"|(?P<rtr>R\d?)|(?P<data>(?:[0-9A-F]{2})*))$")
+#: A formatted row of plain floats/ints (what CsvWriter's fast path may write as is).
+_NUMBER_ROW: Final = re.compile(r"[0-9.e+\-,]*\n")
 _CANFD_BRS: Final = 0x1
 _CANFD_ESI: Final = 0x2
 
@@ -127,17 +129,36 @@ def parse_candump_line(line: str, where: str = "line") -> can.Message:
     ts = float(m["ts"])
     if m["fd"]:
         flags = int(m["flags"], 16)
-        data = bytes.fromhex(m["fddata"])
-        return can.Message(timestamp=ts, arbitration_id=can_id, is_extended_id=extended,
-                           is_fd=True, bitrate_switch=bool(flags & _CANFD_BRS),
-                           error_state_indicator=bool(flags & _CANFD_ESI), data=data,
-                           channel=m["iface"])
+        return _data_frame(ts, can_id, extended, bytearray.fromhex(m["fddata"]), m["iface"],
+                           True, bool(flags & _CANFD_BRS), bool(flags & _CANFD_ESI))
     if m["rtr"]:
         dlc = int(m["rtr"][1:] or 0)
         return can.Message(timestamp=ts, arbitration_id=can_id, is_extended_id=extended,
                            is_remote_frame=True, dlc=dlc, channel=m["iface"])
-    return can.Message(timestamp=ts, arbitration_id=can_id, is_extended_id=extended,
-                       data=bytes.fromhex(m["data"]), channel=m["iface"])
+    return _data_frame(ts, can_id, extended, bytearray.fromhex(m["data"]), m["iface"],
+                       False, False, False)
+
+
+def _data_frame(ts: float, can_id: int, extended: bool, data: bytearray, channel: str,
+                fd: bool, brs: bool, esi: bool) -> can.Message:
+    """What can.Message(timestamp=ts, arbitration_id=can_id, is_extended_id=extended,
+    data=data, channel=channel, is_fd=fd, bitrate_switch=brs, error_state_indicator=esi)
+    builds, without its argument handling: a session reads its whole bus.log back
+    (tests/test_rundir.py checks the two are equal)."""
+    msg: can.Message = object.__new__(can.Message)
+    msg.timestamp = ts
+    msg.arbitration_id = can_id
+    msg.is_extended_id = extended
+    msg.is_remote_frame = False
+    msg.is_error_frame = False
+    msg.channel = channel
+    msg.dlc = len(data)
+    msg.data = data
+    msg.is_fd = fd
+    msg.is_rx = True
+    msg.bitrate_switch = brs
+    msg.error_state_indicator = esi
+    return msg
 
 
 def _open_text(path: Path, mode: str = "w") -> IO[str]:
@@ -171,13 +192,39 @@ class BusLogWriter(_TextFile, can.Listener):
         self.path = Path(path)
         self.iface = iface
         self.frames = 0
+        self._heads: dict[int, str] = {}
         self._f: IO[str] | None = _open_text(self.path)
 
     def write(self, msg: can.Message) -> None:
-        if self._f is None:
+        f = self._f
+        if f is None:
             raise RunDirError(f"{self.path}: written after close")
-        self._f.write(candump_line(msg, self.iface) + "\n")
+        ts = msg.timestamp
+        if msg.is_remote_frame or msg.is_error_frame or not 0.0 <= ts < 1e9:
+            f.write(candump_line(msg, self.iface) + "\n")  # rare shapes, or the error
+            self.frames += 1
+            return
+        # Fast path for data frames (every frame of a session): the text before the data
+        # depends only on ID, format and FD flags, so it is built once per frame shape; the
+        # rest is one f-string. Same bytes as candump_line (tests/test_rundir.py).
+        key = (msg.arbitration_id | (msg.is_extended_id << 29) | (msg.is_fd << 30)
+               | (bool(msg.bitrate_switch) << 31) | (bool(msg.error_state_indicator) << 32))
+        head = self._heads.get(key)
+        if head is None:
+            head = self._heads[key] = self._head(msg)
+        sec, micro = divmod(round(ts * 1e6), 1_000_000)
+        f.write(f"({sec:010d}.{micro:06d}){head}{msg.data.hex().upper()}\n")
         self.frames += 1
+
+    def _head(self, msg: can.Message) -> str:
+        """' IFACE ID#' or ' IFACE ID##F' of a data frame (see candump_line)."""
+        can_id = (f"{msg.arbitration_id:08X}" if msg.is_extended_id
+                  else f"{msg.arbitration_id:03X}")
+        if msg.is_fd:
+            flags = (_CANFD_BRS if msg.bitrate_switch else 0) | (
+                _CANFD_ESI if msg.error_state_indicator else 0)
+            return f" {self.iface} {can_id}##{flags:X}"
+        return f" {self.iface} {can_id}#"
 
     def on_message_received(self, msg: can.Message) -> None:
         self.write(msg)
@@ -230,6 +277,7 @@ class CsvWriter(_TextFile):
         self.columns = tuple(columns)
         self._numeric = tuple(i for i, c in enumerate(self.columns) if c not in text_columns)
         self._all_numeric = len(self._numeric) == len(self.columns)
+        self._fmt = ",".join(["%r"] * len(self.columns)) + "\n"
         self.rows = 0
         self._f: IO[str] | None = _open_text(self.path)
         self._f.write(",".join(self.columns) + "\n")
@@ -241,17 +289,19 @@ class CsvWriter(_TextFile):
             raise RunDirError(f"{self.path.name}: row {self.rows + 1} has {len(row)} values, "
                               f"header has {len(self.columns)}")
         if self._all_numeric:
-            # Fast path for the 1 kHz truth rows (median 98 -> 63 µs per 50-column row in
-            # benchmarks/rundir_write.py): one sum finds any NaN/inf, float.__repr__ refuses
-            # anything that is not a float; either sends the row down the checked path.
+            # Fast path for the 1 kHz truth rows: one sum finds any NaN/inf, and one
+            # %-format with "%r" per column formats the row (a float's %r is float.__repr__,
+            # an int's is str(): the texts _cell gives). Anything else - bool ("True"), numpy
+            # scalars ("np.float64(...)"), text - leaves a character outside [0-9.e+-,] and
+            # takes the checked path, so the output is the same as _cell's for every row.
             try:
                 total = sum(row)  # type: ignore[arg-type]
-                text = ",".join(map(float.__repr__, row))
+                text = self._fmt % tuple(row)
             except TypeError:
                 pass
             else:
-                if math.isfinite(total):
-                    self._f.write(text + "\n")
+                if math.isfinite(total) and _NUMBER_ROW.fullmatch(text):
+                    self._f.write(text)
                     self.rows += 1
                     return
         for i in self._numeric:
@@ -307,6 +357,9 @@ def read_csv(path: str | os.PathLike[str], text_columns: frozenset[str] = frozen
             data: dict[str, list[Any]] = {c: [] for c in columns}
             cols = [data[c] for c in columns]
             numeric = [c not in text_columns for c in columns]
+            if all(numeric) and every == 1:
+                _read_numeric_rows(f, p, columns, cols)
+                return Table(columns, data)
             for n, line in enumerate(f, 2):
                 if not line.endswith("\n"):
                     break
@@ -327,6 +380,50 @@ def read_csv(path: str | os.PathLike[str], text_columns: frozenset[str] = frozen
         except UnicodeDecodeError as exc:
             raise RunDirError(f"{p}: not an ASCII CSV ({exc.reason})") from exc
     return Table(columns, data)
+
+
+_CSV_CHUNK: Final = 2048  # rows parsed before they are moved into the columns
+
+
+def _read_numeric_rows(f: IO[str], p: Path, columns: tuple[str, ...],
+                       cols: list[list[Any]]) -> None:
+    """read_csv for an all-numeric file, every row: each line is converted by one
+    map(float, ...) and a chunk of rows is transposed into the columns at once (the
+    per-cell loop of the general path costs more than the parsing). Same values and the
+    same errors as the general path."""
+    width = len(columns)
+    chunk: list[list[float]] = []
+    n = 1
+    for n, line in enumerate(f, 2):
+        if not line.endswith("\n"):
+            break
+        row = line[:-1].split(",")
+        if len(row) != width:
+            raise RunDirError(f"{p}:{n}: {len(row)} values, header has {width}")
+        try:
+            chunk.append(list(map(float, row)))
+        except ValueError:
+            bad = next(i for i, cell in enumerate(row) if not _is_float(cell))
+            raise RunDirError(f"{p}:{n}: column {columns[bad]} = {row[bad]!r} is not a "
+                              "number") from None
+        if len(chunk) == _CSV_CHUNK:
+            _transpose_into(chunk, cols)
+    _transpose_into(chunk, cols)
+
+
+def _transpose_into(chunk: list[list[float]], cols: list[list[Any]]) -> None:
+    if chunk:
+        for col, values in zip(cols, zip(*chunk, strict=True), strict=True):
+            col.extend(values)
+        chunk.clear()
+
+
+def _is_float(cell: str) -> bool:
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
 
 
 # ---------------------------------------------------------------------------------------------

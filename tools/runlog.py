@@ -16,6 +16,7 @@ import can
 import numpy as np
 
 from dbc.codec import Receiver, label
+from dbc.e2e import RxState
 from dbc.errors import DbcError
 from dbc.network import Network, load
 from dbc.timing import frame_duration_ns
@@ -85,18 +86,36 @@ def bus_summary(frames: Sequence[can.Message], net: Network | None = None
     usable: dict[str, int] = {}
     errors: dict[str, dict[str, int]] = {}
     busy_ns = 0
+    # Per (ID, extended): (name, E2E receive state or None). Only the E2E verdict of a frame
+    # is counted here, so the state's check is run directly (what Receiver.decode does
+    # first) without unpacking the values nobody reads.
+    known: dict[tuple[int, bool], tuple[str, RxState | None]] = {
+        (info.frame_id, info.is_extended): (
+            info.name, rx.state(info.name) if info.e2e is not None else None)
+        for info in net}
+    durations: dict[tuple[int, bool, bool, bool, bool], int] = {}
     for msg in frames:
-        if not net.has_id(msg.arbitration_id, msg.is_extended_id):
+        entry = known.get((msg.arbitration_id, msg.is_extended_id))
+        if entry is None:
             continue
-        name = net.by_id(msg.arbitration_id, msg.is_extended_id).name
+        name, state = entry
         times.setdefault(name, []).append(msg.timestamp)
-        busy_ns += frame_duration_ns(msg, bitrate, data_bitrate)
-        d = rx.decode(msg)
-        if d.e2e is None or d.e2e.usable:
+        shape = (len(msg.data), msg.is_extended_id, msg.is_fd, msg.bitrate_switch,
+                 msg.is_remote_frame)
+        ns = durations.get(shape)
+        if ns is None:
+            ns = durations[shape] = frame_duration_ns(msg, bitrate, data_bitrate)
+        busy_ns += ns
+        if state is None:
+            rx.decode(msg)  # unprotected: only its length check (DbcError) matters here
+            status = None
+        else:
+            status = state.check(msg.data, round(msg.timestamp * 1e9))
+        if status is None or status.usable:
             usable[name] = usable.get(name, 0) + 1
         else:
             st = errors.setdefault(name, {})
-            st[d.e2e.name] = st.get(d.e2e.name, 0) + 1
+            st[status.name] = st.get(status.name, 0) + 1
     span = frames[-1].timestamp - frames[0].timestamp if len(frames) >= 2 else 0.0
     out: dict[str, Any] = {}
     for info in net:

@@ -325,6 +325,12 @@ class CyclicScheduler:
             raise ConfigError(f"scheduler has no task named {name!r}")
         return self._by_name[name]
 
+    def overruns(self, name: str) -> int:
+        """Overruns of task `name` so far (the `stats()[name]["overruns"]` figure without
+        building the percentiles of every task: cheap enough to call from a task);
+        ConfigError for an unknown name."""
+        return self._state(name).overruns
+
     def task_stats(self, name: str) -> dict[str, object]:
         """`stats()[name]`, with a ConfigError naming the task if it does not exist."""
         self._state(name)
