@@ -326,7 +326,9 @@ class CyclicScheduler:
         return self._by_name[name]
 
     def overruns(self, name: str) -> int:
-        """The task's overrun counter (cheap: no percentiles computed, unlike stats())."""
+        """Overruns of task `name` so far (the `stats()[name]["overruns"]` figure without
+        building the percentiles of every task: cheap enough to call from a task);
+        ConfigError for an unknown name."""
         return self._state(name).overruns
 
     def task_stats(self, name: str) -> dict[str, object]:
