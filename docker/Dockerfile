@@ -13,6 +13,8 @@ RUN apt-get update \
     && apt-get install -y --no-install-recommends can-utils iproute2 \
     && rm -rf /var/lib/apt/lists/*
 
+# Unbuffered: `docker compose logs` shows progress as it happens; no bytecode in the image.
+ENV PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1
 WORKDIR /opt/ddev-hil
 # The source stays in the image too: docs and commands refer to dbc/ddev.dbc by path.
 COPY . .

@@ -38,6 +38,31 @@ def test_no_af_can_is_reported_in_one_line_with_exit_2() -> None:
             "(ddev-hil microvm run), or --bus embedded:ddev0"]
 
 
+@pytest.mark.parametrize("command", [["run", "dlc"], ["plant", "--scenario", "dlc"], ["ecu"]])
+def test_socketcan_vcan0_without_af_can_fails_in_one_line_naming_why_and_fix(
+        command: list[str], tmp_path: Path) -> None:
+    """Issue 9: asking the rig's commands for socketcan:vcan0 on a kernel without CAN (this
+    machine's and CI's) ends in one `ddev-hil: error:` line with the reason (no AF_CAN,
+    errno 97) and the fix, exit 2; `run` leaves no run directory behind."""
+    if vcan.af_can_problem() is None:
+        pytest.skip("this kernel has AF_CAN: the microVM suite runs the working path")
+    out = tmp_path / "run"
+    argv = [*command, "--bus", "socketcan:vcan0"]
+    if command[0] == "run":
+        argv += ["--out", str(out)]
+    result = subprocess.run([sys.executable, "-m", "tools.cli", *argv], capture_output=True,
+                            text=True, cwd=ROOT, check=False, timeout=120)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1, lines
+    line = lines[0]
+    assert line.startswith("ddev-hil: error: cannot open socketcan:vcan0: ")
+    assert "no AF_CAN in this kernel (errno 97 EAFNOSUPPORT)" in line  # why
+    for fix in ("modprobe vcan", "ip link add dev vcan0 type vcan", "--bus embedded:NAME"):
+        assert fix in line  # how to fix it
+    assert not out.exists()
+
+
 def test_plan_up_from_nothing_loads_module_adds_sets_fd_mtu_and_brings_up() -> None:
     assert plan_up(ABSENT, 72, euid=0, vcan_loaded=False) == [
         ["modprobe", "vcan"],

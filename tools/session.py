@@ -264,12 +264,13 @@ def run_realtime(prep: Prepared, run: RunWriter, say: Callable[[str], None]) -> 
                 ecu = sup.add(Child("ecu", ecu_argv, out / "ecu.log"), env)
                 say(f"run: ecu pid {ecu.pid} on {prep.spec} ({prep.spec_why}); the plant "
                     "starts when the ECU is on the bus")
-                deadline = time.monotonic() + ECU_WAIT_S
+                # A timeout like any other: x K (issue 9; an emulated guest imports slowly).
+                deadline = time.monotonic() + ECU_WAIT_S * k
                 sup.wait(lambda: rec.ecu_seen.is_set() or time.monotonic() > deadline,
                          ["ecu"], on_tick=progress)
                 if not rec.ecu_seen.is_set():
-                    raise ChildFailedError(f"ecu sent no ECU_TorqueCmd within {ECU_WAIT_S:g} s "
-                                           f"(log {ecu.log_path}: {ecu.tail(3) or 'empty'})")
+                    raise ChildFailedError(f"ecu sent no ECU_TorqueCmd within {ECU_WAIT_S * k:g} "
+                                           f"s (log {ecu.log_path}: {ecu.tail(3) or 'empty'})")
                 plant = sup.add(Child("plant", plant_argv, out / "plant.log"), env)
                 say(f"run: plant pid {plant.pid}")
                 p = plant
