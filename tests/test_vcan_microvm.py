@@ -11,23 +11,33 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import re
 import shlex
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
+import cantools
 import pytest
 from cantools.logreader import Parser
 
+from dbc.network import load
 from tools import microvm
+from tools.rundir import read_bus_log, read_summary, write_json_atomic
+from tools.runlog import bus_summary
 
 HERE = Path(__file__).resolve().parent
-VM_TIMEOUT_S = 1500.0  # emulation on a shared 2-core box; a normal run takes a few minutes
+# Emulation on a shared 2-core box: the closed-loop DLC alone is K x 10 s of wall time plus
+# the imports of three Python processes at ~100x their host cost.
+VM_TIMEOUT_S = 2700.0
+INNER_DLC_TEST = "test_closed_loop_dlc_on_vcan0"
 INNER_TESTS = {
     "test_two_processes_exchange_fd_and_classic_frames",
     "test_harness_vcan0_is_up_with_fd_mtu",
@@ -44,19 +54,28 @@ FD_FLAGS = re.compile(r"^\(\S+\) \S+ [0-9A-F]+##(?P<flags>[0-9A-F])")
 pytestmark = pytest.mark.timeout(VM_TIMEOUT_S + 120)
 
 
-def _traffic() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("vcan_traffic", HERE / "vcan" / "vcan_traffic.py")
+def _helper(name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, HERE / "vcan" / f"{name}.py")
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
-traffic = _traffic()
+traffic = _helper("vcan_traffic")
+dlc = _helper("vcan_dlc")
+
+
+# Re-check the artefacts of an earlier boot (its results directory) without booting again:
+# for working on the host-side checks, which are cheap, against a guest run, which is not.
+REUSE_ENV = "DDEV_VCAN_REUSE_RESULTS"
 
 
 @pytest.fixture(scope="session")
 def vm(request: pytest.FixtureRequest) -> microvm.VmRun:
+    reuse = os.environ.get(REUSE_ENV)
+    if reuse:
+        return _reused(Path(reuse))
     try:
         tools = microvm.probe()
     except microvm.MicroVmUnavailableError as exc:
@@ -64,14 +83,27 @@ def vm(request: pytest.FixtureRequest) -> microvm.VmRun:
     # Not under pytest's basetemp: parallel pytest sessions of the same user rotate those out
     # while a slow boot is still writing. Kept afterwards for inspection (about 1 MB).
     results = Path(tempfile.mkdtemp(prefix="ddev-vcan-microvm-"))
+    k = dlc.time_scale()
     command = [
         # Only the plugins the suite needs: autoloading imports hypothesis, which costs
         # tens of seconds under emulation.
-        "env", "PYTEST_DISABLE_PLUGIN_AUTOLOAD=1",
+        "env", "PYTEST_DISABLE_PLUGIN_AUTOLOAD=1", f"DDEV_VCAN_TIME_SCALE={k!r}",
         sys.executable, "-m", "pytest", "-q", "-p", "pytest_timeout", "-p", "no:cacheprovider",
         "-m", "vcan", f"--junitxml={results / 'junit.xml'}", "tests/vcan",
     ]
+    if not dlc.enabled():
+        command[-1:-1] = ["--deselect", f"tests/vcan/test_vcan_dlc.py::{INNER_DLC_TEST}"]
+    # The same DLC on the embedded bus (real time, same K) and in lockstep, on the host while
+    # the guest runs: at K >= 10 the real-time twin needs a tenth of a core, and the guest
+    # takes longer than both anyway.
+    twins = threading.Thread(target=_run_twins, args=(results, k), daemon=True)
+    if dlc.enabled():
+        twins.start()
     outcome = microvm.run(command, results, VM_TIMEOUT_S, tools=tools)
+    if dlc.enabled():
+        twins.join(timeout=TWIN_TIMEOUT_S)
+    if (results / dlc.RUN_DIR / "summary.json").exists():
+        _attach_canbusload(results)
     started = "never" if outcome.to_command_s is None else f"{outcome.to_command_s:.1f} s"
     line = (f"microVM: guest command started after {started} (guest uptime "
             f"{outcome.guest_boot_s} s), VM gone after {outcome.wall_s:.1f} s, "
@@ -84,6 +116,63 @@ def vm(request: pytest.FixtureRequest) -> microvm.VmRun:
         with capture.global_and_fixture_disabled():
             reporter.write_line("\n" + line)
     return outcome
+
+
+def _reused(results: Path) -> microvm.VmRun:
+    state = results / microvm.STATE_DIR
+
+    def number(name: str) -> float | None:
+        try:
+            return float((state / name).read_text())
+        except (FileNotFoundError, ValueError):
+            return None
+
+    code = number(microvm.EXIT_FILE)
+    if (results / dlc.RUN_DIR / "summary.json").exists():
+        _attach_canbusload(results)
+    return microvm.VmRun(returncode=None if code is None else int(code), vng_returncode=0,
+                         wall_s=0.0, to_command_s=None, guest_boot_s=number(microvm.STARTED_FILE),
+                         timed_out=False, output=(state / microvm.CONSOLE_FILE).read_text(),
+                         results_dir=results)
+
+
+TWIN_TIMEOUT_S = 1800.0
+EMBEDDED_TWIN = "host-embedded"   # run directories of the twins, in the results directory
+LOCKSTEP_TWIN = "host-lockstep"
+
+
+def _run_twins(results: Path, k: float) -> None:
+    for name, bus in ((EMBEDDED_TWIN, f"embedded:vcantwin{os.getpid()}"),
+                      (LOCKSTEP_TWIN, "lockstep")):
+        with (results / f"{name}.out").open("w") as out:
+            subprocess.run(dlc.run_argv(sys.executable, bus, k, results / name), stdout=out,
+                           stderr=subprocess.STDOUT, cwd=microvm.PROJECT_ROOT, check=False,
+                           timeout=TWIN_TIMEOUT_S)
+
+
+def _attach_canbusload(results: Path) -> None:
+    """Put canbusload's output, and the bus load computed from the stock candump log, into
+    the guest run's summary.json under its own key (session.py writes the rest)."""
+    run_dir = results / dlc.RUN_DIR
+    info = json.loads((results / dlc.RUN_INFO).read_text())
+    text = (results / dlc.CANBUSLOAD_TXT).read_text()
+    (run_dir / dlc.CANBUSLOAD_TXT).write_text(text)
+    frames = dlc.read_candump_log(results / dlc.CANDUMP_LOG)
+    _, _, load_pct = bus_summary(frames)
+    k = float(info["time_scale"])
+    fd = sum(f.is_fd for f in frames)
+    from_log = {
+        "frames": len(frames), "fd_frames": fd,
+        "load_percent": load_pct,
+        # The same traffic without the time scale: K times the frames per second.
+        "load_percent_at_time_scale_1": None if load_pct is None else round(load_pct * k, 2),
+        "method": "sum of worst-case stuffed frame durations (dbc.timing) at the DBC bitrates "
+                  "over the log's span (tools.runlog.bus_summary on the candump frames)",
+    }
+    summary = read_summary(run_dir)
+    summary[dlc.CANBUSLOAD_KEY] = dlc.canbusload_entry(
+        text, int(info["bitrate"]), info["can_utils"], from_log, fd, len(frames) - fd)
+    write_json_atomic(run_dir / "summary.json", summary)
 
 
 def _fail_with_console(vm: microvm.VmRun, what: str) -> None:
@@ -104,8 +193,9 @@ def test_inner_suite_passed_completely(vm: microvm.VmRun) -> None:
     if counts["failures"] or counts["errors"] or vm.returncode != 0:
         _fail_with_console(vm, f"inner suite: {counts}, exit {vm.returncode}")
     # Skips count as failures here: inside the VM nothing may be skipped.
-    assert counts == {"tests": len(INNER_TESTS), "failures": 0, "errors": 0, "skipped": 0}
-    assert names == INNER_TESTS
+    expected = INNER_TESTS | ({INNER_DLC_TEST} if dlc.enabled() else set())
+    assert counts == {"tests": len(expected), "failures": 0, "errors": 0, "skipped": 0}
+    assert names == expected
 
 
 def test_receiver_got_every_frame(vm: microvm.VmRun) -> None:
@@ -165,6 +255,121 @@ def test_canbusload_output_is_captured_and_consistent(vm: microvm.VmRun) -> None
             # frame would be over 500. Payload bits are 8 per data byte.
             assert 95 <= bits / frames <= 160, m.group(0)
             assert 32 <= payload / frames <= 64, m.group(0)
+
+
+# --- the closed-loop DLC on vcan0 ---------------------------------------------------------
+# Relative tolerance of a message's median period in the candump log against K x its DBC
+# period. The senders schedule on absolute deadlines (no drift), so the median sits on the
+# period; 5 % leaves room for the guest's coarse, preempted timers at K x 1 ms.
+PERIOD_TOL = 0.05
+
+
+def _summary(vm: microvm.VmRun, name: str = dlc.RUN_DIR) -> dict[str, Any]:
+    if not dlc.enabled():
+        pytest.skip(dlc.DISABLED_REASON)
+    path = vm.results_dir / name / "summary.json"
+    if not path.exists():
+        _fail_with_console(vm, f"no {name}/summary.json")
+    return read_summary(path)
+
+
+def _candump(vm: microvm.VmRun) -> list[Any]:
+    if not dlc.enabled():
+        pytest.skip(dlc.DISABLED_REASON)
+    return dlc.read_candump_log(vm.results_dir / dlc.CANDUMP_LOG)
+
+
+def test_dlc_on_vcan0_completes_the_manoeuvre_time_scaled(vm: microvm.VmRun) -> None:
+    s = _summary(vm)
+    k = dlc.time_scale()
+    assert s["complete"] is True, s.get("incomplete_reason")
+    assert (s["mode"], s["bus"]["spec"], s["time_scale"]) == ("realtime", "socketcan:vcan0", k)
+    assert s["verdicts"] and all(v["pass"] for v in s["verdicts"].values()), s["verdicts"]
+    assert s["e2e_errors"] == {}
+    # Keeping up at this K: the plant's steps met their deadline and the ECU's tasks ran
+    # (their overrun counts are printed by the summary line below and in docs/vcan.md).
+    line = ", ".join(_overruns(s, task) for task in ("ecu_1ms", "ecu_10ms", "plant_1ms"))
+    print(f"vcan0 DLC at K={k:g}: {line}; plant steps on time {s['plant_steps_on_time']}")
+    assert s["plant_steps_on_time"] >= 0.95
+
+
+def _overruns(s: dict[str, Any], task: str) -> str:
+    """"TASK overruns N/CYCLES" from the summary; the ECU's own summary may be missing (it
+    is stopped by signal), then its last ECU_TaskTiming frame on the bus has the count."""
+    entry = s["timing"].get(task) or (s.get("timing_from_bus") or {}).get(task) or {}
+    return f"{task} overruns {entry.get('overruns')}/{entry.get('cycles', '?')}"
+
+
+def test_dlc_candump_log_decodes_and_has_every_message_at_its_scaled_period(
+        vm: microvm.VmRun) -> None:
+    net = load()
+    db = cantools.database.load_file(str(net.path))
+    frames = _candump(vm)
+    assert frames, "empty candump log"
+    # Every frame is a DBC message and decodes with the DBC (what `cantools decode` does).
+    for msg in frames:
+        db.decode_message(msg.arbitration_id, bytes(msg.data))
+    _, e2e, _ = bus_summary(frames, net)
+    # The E2E check again, on the stock tool's recording rather than the run's own.
+    assert e2e == {}
+    times: dict[str, list[float]] = {}
+    for msg in frames:
+        times.setdefault(net.by_id(msg.arbitration_id, msg.is_extended_id).name,
+                         []).append(msg.timestamp)
+    periods = {m.name: m.cycle_time_ns / 1e6 for m in net}
+    assert set(periods) == {m.name for m in db.messages}  # every DBC message is checked
+    assert dlc.period_problems(times, periods, dlc.time_scale(), PERIOD_TOL) == []
+    # candump and the session's recorder listen to the same vcan0: the same frames, each
+    # message's payloads in the same order, and candump already recording at the first.
+    recorded = list(read_bus_log(vm.results_dir / dlc.RUN_DIR / "bus.log"))
+    assert frames[0].timestamp <= recorded[0].timestamp + 1e-3
+    for ident in {m.arbitration_id for m in recorded}:
+        ours = [bytes(m.data) for m in recorded if m.arbitration_id == ident]
+        stock = [bytes(m.data) for m in frames if m.arbitration_id == ident]
+        assert stock[:len(ours)] == ours, f"0x{ident:X}"
+
+
+def test_dlc_canbusload_output_is_in_the_run_summary(vm: microvm.VmRun) -> None:
+    s = _summary(vm)
+    entry = s[dlc.CANBUSLOAD_KEY]
+    assert dlc.dbc_bitrate() == load().bitrate
+    text = (vm.results_dir / dlc.RUN_DIR / dlc.CANBUSLOAD_TXT).read_text()
+    rows = dlc.parse_canbusload(text)
+    assert entry["intervals"] == len(rows) and entry["output"] == text.splitlines()[:40]
+    frames = _candump(vm)
+    assert entry["from_candump_log"]["frames"] == len(frames)
+    # The two recorders of the same bus give the same load (different start/stop: 2 %).
+    assert entry["from_candump_log"]["load_percent"] == pytest.approx(
+        s["bus"]["load_percent"], rel=0.02)
+    if not entry["sees_fd_frames"]:
+        # Debian 12's canbusload (can-utils 2020.11): no CAN_RAW_FD_FRAMES, all-FD traffic.
+        assert entry["frames_counted"] == 0 and all(f.is_fd for f in frames)
+        assert "cannot see CAN FD frames" in entry["note"]
+        # Positive control from the same boot: the same canbusload counted the classic
+        # frames of the exchange test, so it ran and works; it is blind to FD only.
+        control = dlc.parse_canbusload((vm.results_dir / "canbusload.txt").read_text())
+        assert sum(r["frames"] for r in control) > 0
+    else:
+        assert 0 < entry["frames_counted"] <= len(frames)
+
+
+# Headline metrics of the twins may differ only by what real-time scheduling changes: the
+# instant each frame is sampled within its period. Measured spread (docs/vcan.md) stays
+# well inside these.
+METRIC_TOL = {"peak_path_error_m": 0.03, "lane_margin_min_m": 0.03, "max_abs_ay_mps2": 0.3,
+              "max_abs_beta_deg": 0.2, "final_speed_kmh": 1.0}
+
+
+@pytest.mark.parametrize("twin", [EMBEDDED_TWIN, LOCKSTEP_TWIN])
+def test_dlc_same_verdicts_on_vcan0_and_on_the_host(vm: microvm.VmRun, twin: str) -> None:
+    ours, theirs = _summary(vm), _summary(vm, twin)
+    assert theirs["complete"] is True, theirs.get("incomplete_reason")
+    assert theirs["scenario"]["params"] == ours["scenario"]["params"]  # same scenario, seed
+    assert ({k: v["pass"] for k, v in ours["verdicts"].items()}
+            == {k: v["pass"] for k, v in theirs["verdicts"].items()})
+    for key, tol in METRIC_TOL.items():
+        a, b = ours["metrics"][key]["value"], theirs["metrics"][key]["value"]
+        assert abs(a - b) <= tol, f"{key}: vcan0 {a}, {twin} {b} (tolerance {tol})"
 
 
 # --- the harness itself, without a VM ---------------------------------------------------
@@ -312,3 +517,49 @@ def test_cli_run_timeout_is_an_error_naming_the_limit(
                  "--", "x"]) == 2
     assert capsys.readouterr().err.splitlines()[-1] == (
         "ddev-hil: error: microvm run: killed after the 0.5 s timeout")
+
+
+# --- the DLC suite's readers, on made-up artefacts ---------------------------------------
+
+
+def test_read_candump_log_keeps_fd_brs_and_rejects_drops(tmp_path: Path) -> None:
+    log = tmp_path / "c.log"
+    log.write_text("(100.000000) vcan0 110##1AABBCCDDEEFF0011\n"
+                   "(100.001000) vcan0 120##0" + "00" * 12 + "\n"
+                   "(100.002000) vcan0 7FF#53594E43\n")
+    fd_brs, fd, classic = dlc.read_candump_log(log)
+    assert (fd_brs.arbitration_id, fd_brs.is_fd, fd_brs.bitrate_switch) == (0x110, True, True)
+    assert bytes(fd_brs.data) == bytes.fromhex("AABBCCDDEEFF0011")
+    assert (fd.is_fd, fd.bitrate_switch, len(fd.data)) == (True, False, 12)
+    assert (classic.is_fd, bytes(classic.data), classic.timestamp) == (False, b"SYNC", 100.002)
+    log.write_text("(100.000000) vcan0 110##1AA\n" + "DROP 3 frames\n")
+    with pytest.raises(ValueError, match="dropped"):
+        dlc.read_candump_log(log)
+
+
+def test_parse_canbusload_reads_interval_lines_only() -> None:
+    text = ("canbusload 2026-12-13 14:00:01 (worst case bitstuffing)\n"
+            " vcan0@1000000     0       0      0   0%\n"
+            "\ncanbusload 2026-12-13 14:00:02 (worst case bitstuffing)\n"
+            " vcan0@1000000   805   74491  36656   7%\n")
+    assert dlc.parse_canbusload(text) == [
+        {"bitrate": 1000000, "frames": 0, "bits": 0, "payload": 0, "percent": 0},
+        {"bitrate": 1000000, "frames": 805, "bits": 74491, "payload": 36656, "percent": 7}]
+    blind = dlc.canbusload_entry(text.replace("805", "0"), 1000000, "2020.11.0-1", {}, 50, 0)
+    assert not blind["sees_fd_frames"] and "cannot see CAN FD frames" in blind["note"]
+    seeing = dlc.canbusload_entry(text, 1000000, "2023.03-1", {}, 50, 0)
+    assert seeing["sees_fd_frames"] and seeing["frames_counted"] == 805
+
+
+def test_period_problems_find_wrong_period_missing_and_thin_messages() -> None:
+    k = 10.0
+    on_time = [i * 0.010 * k for i in range(100)]            # 10 ms x K
+    slow = [i * 0.012 * k for i in range(100)]               # 20 % long
+    thin = [t for i, t in enumerate(on_time) if i % 3 != 1]  # a third missing, median ok
+    periods = {"A": 10.0, "B": 10.0, "C": 10.0, "D": 10.0}
+    problems = dlc.period_problems({"A": on_time, "B": slow, "C": thin}, periods, k, 0.05)
+    assert {p.split(":")[0] for p in problems} == {"B", "C", "D"}
+    assert any("frames over" in p for p in problems if p.startswith("C"))
+    assert dlc.period_problems({"A": on_time}, {"A": 10.0}, k, 0.05) == []
+    # The same log judged without the time scale is wrong by K.
+    assert dlc.period_problems({"A": on_time}, {"A": 10.0}, 1.0, 0.05) != []

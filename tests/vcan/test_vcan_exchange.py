@@ -8,7 +8,6 @@ afterwards (tests/test_vcan_microvm.py), so this test checks only what the recei
 from __future__ import annotations
 
 import json
-import signal
 import socket
 import subprocess
 import sys
@@ -16,14 +15,12 @@ import time
 from pathlib import Path
 
 import can
+from vcan_tools import RCVBUF_BYTES, raise_socket_buffers, start_can_utils, stop_tools
 from vcan_traffic import BITRATE, N_FRAMES, SEND_RATE_HZ, SYNC_DATA, SYNC_ID, frame
 
 HERE = Path(__file__).resolve().parent
 CHANNEL = "vcan0"
 SO_RCVBUFFORCE = 33  # linux/socket.h; not exported by the socket module
-# Emulated guests run Python ~100x slower than the host on a busy box: the receiver must be
-# able to fall behind the sender for a while without the kernel dropping frames.
-RCVBUF_BYTES = 64 * 1024 * 1024
 QUIET_S = 60.0  # give up when nothing arrives for this long (the sender starts slowly)
 
 
@@ -58,21 +55,13 @@ def _wait_for_lines(path: Path, count: int) -> None:
 
 
 def test_two_processes_exchange_fd_and_classic_frames(results_dir: Path) -> None:
-    # canbusload has no option for its socket buffer, and under emulation it gets too little
-    # CPU to drain the default 208 KiB while both Python peers run: raise the default for the
-    # sockets opened from here on (root inside the throwaway VM).
-    Path("/proc/sys/net/core/rmem_max").write_text(f"{RCVBUF_BYTES}\n")
-    Path("/proc/sys/net/core/rmem_default").write_text(f"{RCVBUF_BYTES}\n")
+    # Under emulation canbusload gets too little CPU to drain the default 208 KiB while both
+    # Python peers run.
+    raise_socket_buffers()
     log_path = results_dir / "candump.log"
     load_path = results_dir / "canbusload.txt"
     with log_path.open("w") as log, load_path.open("w") as load:
-        # stdbuf: both tools use stdio, which fully buffers a file; lines must reach it.
-        candump = subprocess.Popen(
-            ["stdbuf", "-oL", "candump", "-L", "-d", "-r", str(RCVBUF_BYTES), CHANNEL],
-            stdout=log, stderr=subprocess.STDOUT)
-        canbusload = subprocess.Popen(
-            ["stdbuf", "-oL", "canbusload", "-t", f"{CHANNEL}@{BITRATE}"],
-            stdout=load, stderr=subprocess.STDOUT)
+        candump, canbusload = start_can_utils(log, load, CHANNEL, BITRATE)
         try:
             with can.Bus(interface="socketcan", channel=CHANNEL, fd=True,
                          ignore_config=True) as bus:
@@ -92,7 +81,7 @@ def test_two_processes_exchange_fd_and_classic_frames(results_dir: Path) -> None
             # Let canbusload close its current one-second interval before stopping it.
             time.sleep(1.5)
         finally:
-            _stop(candump, canbusload)
+            stop_tools(candump, canbusload)
 
     sent = json.loads(sender_out)
     summary = {
@@ -106,18 +95,6 @@ def test_two_processes_exchange_fd_and_classic_frames(results_dir: Path) -> None
     assert sent["sent"] == N_FRAMES
     assert mismatches == []
     assert received == N_FRAMES
-
-
-def _stop(*tools: subprocess.Popen[bytes]) -> None:
-    """End the can-utils tools; their lines are already written (line-buffered)."""
-    for tool in tools:
-        tool.send_signal(signal.SIGTERM)
-    for tool in tools:
-        try:
-            tool.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            tool.kill()
-            tool.wait()
 
 
 def _receive(bus: can.BusABC) -> tuple[int, list[str]]:
