@@ -83,6 +83,24 @@ class SlowlyIncreasingSteer:
 
 
 @dataclass(frozen=True)
+class Weave:
+    """Continuous sinusoidal weaving, δ = A sin(2π f (t − start_s)) from `start_s` on (0
+    before): the mild weaving of the cornering-stiffness estimator test (issue 5)."""
+
+    amplitude_rad: float
+    start_s: float = 0.0
+    frequency_hz: float = 1.0
+    direction: int = 1
+
+    def __call__(self, t_s: float) -> float:
+        tau = t_s - self.start_s
+        if tau < 0.0:
+            return 0.0
+        a = _direction(self.direction) * self.amplitude_rad
+        return a * math.sin(2.0 * math.pi * self.frequency_hz * tau)
+
+
+@dataclass(frozen=True)
 class StepSteer:
     """Ramp-step steer (ISO 7401 step, NHTSA J-turn, standards.md §2.3/2.5): from `start_s`
     the angle rises at `rate_radps` to `amplitude_rad` and is held."""

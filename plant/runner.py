@@ -49,6 +49,7 @@ from plant.nodes.sensor_node import BmsNode, EmbNode, NodeParams, SensorNode
 from plant.road import MuStepDistance, MuStepTime, Road, SplitMu, UniformMu
 from plant.scenario import RoadMu, Scenario
 from plant.sensors import Fault, SensorSuite, SensorTruth
+from plant.tyre import load_tyre_params, make_tyre, with_cornering_scale
 from plant.vehicle import TRUTH_COLUMNS, PlantInputs, S, Vehicle
 from plant.vehicle_params import VehicleParams, load_vehicle_params
 
@@ -97,7 +98,10 @@ class PlantRunner:
         self.scenario = scenario
         self.truth_sink = truth_sink
         vp = vehicle_params if vehicle_params is not None else load_vehicle_params()
-        self.vehicle = Vehicle(vp, tyre_kind=tyre_kind, road=road_from_scenario(scenario.road))
+        # Scenario parameter tyre_cornering_scale (worn / winter tyres); 1 = the data file.
+        scale = scenario.values.get("tyre_cornering_scale", 1.0)
+        tyre = make_tyre(tyre_kind, with_cornering_scale(load_tyre_params(tyre_kind), scale))
+        self.vehicle = Vehicle(vp, tyre=tyre, road=road_from_scenario(scenario.road))
         course = scenario.course()
         x0, y0, yaw0 = Scenario.start_pose(course)
         self.vehicle.reset(speed_mps=scenario.entry_speed_mps, x_m=x0, y_m=y0, psi_rad=yaw0)

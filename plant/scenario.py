@@ -8,7 +8,7 @@ and a line of documentation::
     [scenario]
     title    = "ISO 3888-1 double lane change"
     standard = "ISO 3888-1 (geometry: docs/scenarios.md)"
-    steering = "path"          # path | sine-dwell | sis | step | zero
+    steering = "path"          # path | sine-dwell | sis | step | weave | zero
     speed    = "path"          # path | hold | coast | hold-then-coast | coast-from-steer
                                # | hold-then-brake | accel-brake | cycle
     course   = "iso3888-1"     # iso3888-1 | iso3888-2 | five-curves | circle | straight
@@ -62,6 +62,7 @@ from plant.manoeuvres import (
     SlowlyIncreasingSteer,
     SpeedTrace,
     StepSteer,
+    Weave,
     load_cycle,
     zero_input,
 )
@@ -87,6 +88,7 @@ _STEERING = {
                    "steer_direction"),
     "sis": ("steer_rate_degps", "max_steer_deg", "steer_start_s", "steer_direction"),
     "step": ("amplitude_deg", "steer_rate_degps", "steer_start_s", "steer_direction"),
+    "weave": ("amplitude_deg", "frequency_hz", "steer_start_s", "steer_direction"),
 }
 _SPEED = {
     "path": (),
@@ -263,6 +265,9 @@ class Scenario:
         if self.steering == "sine-dwell":
             return OpenLoopSteering(SineWithDwell(v["amplitude_deg"] * deg, v["steer_start_s"],
                                                   v["frequency_hz"], v["dwell_s"], direction))
+        if self.steering == "weave":
+            return OpenLoopSteering(Weave(v["amplitude_deg"] * deg, v["steer_start_s"],
+                                          v["frequency_hz"], direction))
         if self.steering == "sis":
             return OpenLoopSteering(SlowlyIncreasingSteer(
                 v["steer_rate_degps"] * deg, v["max_steer_deg"] * deg, v["steer_start_s"],

@@ -9,11 +9,11 @@ from functools import lru_cache
 
 import numpy as np
 import pytest
-from test_est_support import simulate_truth, small_friction_model
+from test_est_support import simulate_truth, small_friction_model, synthetic_params
 
-from ecu.estimation import Estimator, EstimatorInputs, load_estimation_params
+from ecu.estimation import Estimator, EstimatorInputs
 
-P = load_estimation_params()
+P = synthetic_params()  # the synthetic truth has no roll: roll steer off
 STEP_NS = 10_000_000
 
 
@@ -34,8 +34,8 @@ def _clean(duration: float):
     return _run(_weave(1.0, duration))[1]
 
 
-def _run(data, modify=None):
-    est = Estimator(P, small_friction_model())
+def _run(data, modify=None, params=P):
+    est = Estimator(params, small_friction_model())
     out = []
     for k, (t, truth, inp) in enumerate(data):
         if modify is not None:
@@ -65,10 +65,13 @@ def test_weaving_on_dry_road_tracks_the_states() -> None:
 
 def test_weaving_on_half_mu_finds_mu_without_side_slip_feedback_loop() -> None:
     # β and μ are coupled through the tyre model (ay and γ alone do not fix β); the
-    # β-free axle-pair likelihood must pull μ̂ from its 0.85 start to the road.
+    # β-free axle-pair likelihood must pull μ̂ from its 0.85 start to the road. It assumes
+    # steady-state tyre forces, which hold in this truth (no force lag) but not in the plant
+    # (there it biased μ̂, so the calibration switches it off: docs/estimation.md); this
+    # test keeps the mechanism itself checked at the strength it was designed with.
     data = simulate_truth(6.0, lambda t: 0.8 * np.sin(2 * np.pi * 0.5 * t),
                           lambda t: [10.0] * 4, mu=0.5, seed=2)
-    _, out = _run(data)
+    _, out = _run(data, params=synthetic_params(pair_noise=0.02))
     assert np.all(np.abs(out[-1][2].mu_axle - 0.5) <= 0.15)
     assert math.degrees(_rms(out, "beta")) < 0.3
     assert math.degrees(_rms(out, "yaw_rate")) < 0.3

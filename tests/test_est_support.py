@@ -9,11 +9,13 @@ estimator on its own assumptions.
 
 from __future__ import annotations
 
+import dataclasses
 from functools import lru_cache
 
 import numpy as np
 
 from ecu.estimation.friction_data import FrictionModel, TrainingConfig, build_friction_model
+from ecu.estimation.params import EstimationParams, RollSteer, load_estimation_params
 
 FZ0 = 4000.0  # N
 
@@ -72,6 +74,18 @@ def small_friction_model() -> FrictionModel:
 
 # -- a small truth simulator for estimator-level tests ---------------------------------------
 
+def synthetic_params(pair_noise: float | None = None) -> EstimationParams:
+    """The ECU calibration matched to `simulate_truth`: that truth has no body roll, so the
+    estimator's roll-steer compensation is switched off; `pair_noise` optionally re-enables
+    the axle-pair likelihood (off in the calibration, see docs/estimation.md)."""
+    p = load_estimation_params()
+    p = dataclasses.replace(p, roll_steer=RollSteer(0.0, 0.0, 0.0))
+    if pair_noise is not None:
+        p = dataclasses.replace(p, friction=dataclasses.replace(p.friction,
+                                                                pair_noise=pair_noise))
+    return p
+
+
 def simulate_truth(duration_s, steer_fn, torque_fn, mu=1.0, vx0=20.0, dt=0.0025,
                    out_dt=0.01, seed=0, noise=None):
     """Planar 3-DOF car with the test tyre (no relaxation, quasi-static loads and slips),
@@ -80,7 +94,7 @@ def simulate_truth(duration_s, steer_fn, torque_fn, mu=1.0, vx0=20.0, dt=0.0025,
     Independent of the estimator's own model: MF-like tyre instead of Dugoff, no force
     lag. Wheel speeds follow from the slip each wheel's force needs on the test tyre at small
     slip (inverted linear slip stiffness), which is accurate below ~3 % slip."""
-    from ecu.estimation.params import GRAVITY, load_estimation_params
+    from ecu.estimation.params import GRAVITY
     from ecu.estimation.types import EstimatorInputs
 
     p = load_estimation_params()

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecu.estimation.cornering import CorneringInputs, CorneringStiffnessRls
+from ecu.estimation.excitation import Excitation
 from ecu.estimation.friction import (
     AXLES,
     SIDES,
@@ -185,10 +186,15 @@ class Estimator:
         # left/right mostly by the UKF's own tyre model, so feeding a per-wheel μ̂ back would
         # let a wrong split confirm itself (algorithms.md §2.4 circularity; measured: β RMS
         # 0.48° instead of 0.22° in a dry-road weave). The axle sums are measured via a_y, γ.
+        # Quasi-static roll steer from the last accepted lateral specific force.
+        rs = self.p.roll_steer
+        roll = rs.roll_gradient * float(self._ax_ay[1])
+        delta_f = self._delta + rs.roll_steer_front * roll
+        delta_r = rs.roll_steer_rear * roll
         mu_axle = self.friction.mu[AXLES]
         mu_wheel = np.array([mu_axle[0], mu_axle[0], mu_axle[1], mu_axle[1]])
         inputs = self.model.inputs(
-            delta=self._delta, fx=fx, fz=fz, mu=mu_wheel, wheel_speed=omega,
+            delta=delta_f, delta_rear=delta_r, fx=fx, fz=fz, mu=mu_wheel, wheel_speed=omega,
             # Nominal stiffness, not the RLS estimate: the RLS sees the effective stiffness up
             # to 0.4 g (already softened by saturation and load transfer) and feeding it back
             # double-counts that nonlinearity (measured: β RMS 0.55° instead of 0.20°).
@@ -215,6 +221,16 @@ class Estimator:
         mask[3:] &= ~slipping
         s_lin = inputs.speed_gain - 1.0
         r_wheel = self._r_wheel0 + (u.wheel_slip_noise_gain * s_lin * vref) ** 2
+        # A wheel the friction layer classed as largely excited (last step) works in the
+        # non-linear range, where the linear slip model under-predicts its speed; all four
+        # wheels are driven, so together they would drag v_x up (measured in closed loop,
+        # μ step 0.9 -> 0.3 while accelerating: v_x +0.3 m/s, which hid the front slip).
+        # Its variance grows by its own squared innovation, so a wheel that fits the model
+        # keeps its weight and one that spins loses it.
+        large = self.friction.classifier.state == Excitation.LARGE
+        if large.any():
+            excess = np.where(mask[3:] & large, z[3:] - pred[3:], 0.0)
+            r_wheel = r_wheel + excess * excess
         R = self._R
         R[3:, 3:] = np.diag(r_wheel)
         z_filled = np.where(mask, z, 0.0)
@@ -237,7 +253,7 @@ class Estimator:
             fz_f, fz_r = 0.5 * (fz[0] + fz[1]), 0.5 * (fz[2] + fz[3])
             pair = AxlePair(y_front=float((x[3] + x[4]) / max(2.0 * fz_f, 1.0)),
                             y_rear=float((x[5] + x[6]) / max(2.0 * fz_r, 1.0)),
-                            d_alpha=self._delta - v.wheelbase * float(z[2]) / abs(x[_VX]),
+                            d_alpha=delta_f - delta_r - v.wheelbase * float(z[2]) / abs(x[_VX]),
                             fz_front=fz_f, fz_rear=fz_r)
         fe = self.friction.step(
             FrictionInputs(slip=slip, tan_alpha=tan_a[0], fx=fx, fy=x[FY],
@@ -245,7 +261,8 @@ class Estimator:
             now_ns, dt, pair)
         if res.used[1] and res.used[2]:
             self.cornering.step(CorneringInputs(ay=float(z[1]), yaw_rate=float(z[2]),
-                                                delta=self._delta, vx=float(x[_VX]), fx=fx),
+                                                delta=delta_f - delta_r, vx=float(x[_VX]),
+                                                fx=fx),
                                 dt)
 
         fy = x[FY].copy()

@@ -127,6 +127,16 @@ class CorneringTuning:
 
 
 @dataclass(frozen=True)
+class RollSteer:
+    """Quasi-static roll steer: road-wheel angle added per axle = coefficient x roll angle,
+    roll angle = gradient x lateral specific force (the suspension's K&C data)."""
+
+    roll_gradient: float  # rad per m/s^2
+    roll_steer_front: float  # rad/rad
+    roll_steer_rear: float  # rad/rad
+
+
+@dataclass(frozen=True)
 class EstimationParams:
     vehicle: VehicleCalibration
     noise: SensorNoise
@@ -134,6 +144,7 @@ class EstimationParams:
     limits: Limits
     friction: FrictionTuning
     cornering: CorneringTuning
+    roll_steer: RollSteer
     longitudinal_slip_stiffness: float  # 1 (Kx / Fz)
     cornering_load_shape: float  # 1 (PKY2)
     nominal_load: float  # N (FNOMIN)
@@ -207,6 +218,9 @@ _SECTION_SPECS: dict[str, tuple[Spec, ...]] = {
         Spec("stiffness_lo", "1", 0.1, 1.0), Spec("stiffness_hi", "1", 1.0, 5.0),
         Spec("regression_noise", "rad", 1e-6, 0.1), Spec("filter_cutoff", "Hz", 0.1, 50.0),
     ),
+    "roll_steer": (Spec("roll_gradient", "rad/(m/s^2)", 0.0, 0.05),
+                   Spec("roll_steer_front", "rad/rad", -0.5, 0.5),
+                   Spec("roll_steer_rear", "rad/rad", -0.5, 0.5)),
     "tyre": (Spec("longitudinal_slip_stiffness", "1", 1.0, 100.0),
              Spec("cornering_load_shape", "1", 0.5, 10.0),
              Spec("nominal_load", "N", 500.0, 20000.0)),
@@ -235,6 +249,7 @@ def load_estimation_params(
         limits=_build(Limits, sec["limits"]),
         friction=_build(FrictionTuning, sec["friction"]),
         cornering=_build(CorneringTuning, sec["cornering"]),
+        roll_steer=_build(RollSteer, sec["roll_steer"]),
         longitudinal_slip_stiffness=sec["tyre"]["longitudinal_slip_stiffness"],
         cornering_load_shape=sec["tyre"]["cornering_load_shape"],
         nominal_load=sec["tyre"]["nominal_load"],

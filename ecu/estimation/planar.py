@@ -41,8 +41,10 @@ class ModelInputs:
     state-independent quantities derived from them."""
 
     def __init__(self, model: PlanarModel, delta: float, fx: Array, fz: Array, mu: Array,
-                 wheel_speed: Array, c_alpha: Array, c_x: Array) -> None:
+                 wheel_speed: Array, c_alpha: Array, c_x: Array,
+                 delta_rear: float = 0.0) -> None:
         self.delta = delta  # rad, front road-wheel angle
+        self.delta_rear = delta_rear  # rad, rear road-wheel angle (roll steer)
         self.fx = fx  # N, longitudinal tyre forces (wheel frame) from motor/brake torque
         self.fz = fz  # N, vertical loads
         self.mu = mu  # 1, friction estimate per wheel
@@ -50,9 +52,10 @@ class ModelInputs:
         self.c_alpha = c_alpha  # N/rad, cornering stiffness per wheel at its load
         self.c_x = c_x  # N, longitudinal slip stiffness per wheel at its load
         cd, sd, td = math.cos(delta), math.sin(delta), math.tan(delta)
-        self.cos_d = np.array([cd, cd, 1.0, 1.0])
-        self.sin_d = np.array([sd, sd, 0.0, 0.0])
-        self.tan_d = np.array([td, td, 0.0, 0.0])
+        cr, sr, tr = math.cos(delta_rear), math.sin(delta_rear), math.tan(delta_rear)
+        self.cos_d = np.array([cd, cd, cr, cr])
+        self.sin_d = np.array([sd, sd, sr, sr])
+        self.tan_d = np.array([td, td, tr, tr])
         fxc, fxs = fx * self.cos_d, fx * self.sin_d
         # Body-frame sums are affine in the lateral-force states:
         # [ΣX, ΣY, Mz] = const + Fy @ G, with Mz = Σ (x_i Y_i − y_i X_i).
@@ -100,8 +103,8 @@ class PlanarModel:
         self._shape_static = np.sin(2.0 * np.arctan(self.fz_static / k))
 
     def inputs(self, delta: float, fx: Array, fz: Array, mu: Array, wheel_speed: Array,
-               c_alpha: Array, c_x: Array) -> ModelInputs:
-        return ModelInputs(self, delta, fx, fz, mu, wheel_speed, c_alpha, c_x)
+               c_alpha: Array, c_x: Array, delta_rear: float = 0.0) -> ModelInputs:
+        return ModelInputs(self, delta, fx, fz, mu, wheel_speed, c_alpha, c_x, delta_rear)
 
     # -- loads and stiffnesses -------------------------------------------------------------
     def vertical_loads(self, ax: float, ay: float) -> Array:

@@ -10,6 +10,8 @@ the wheel frame; `mu` is the road friction under the wheel and scales the tyre's
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -54,5 +56,22 @@ def load_tyre_params(kind: str, path: Path | None = None) -> TyreParams:
     return loader() if path is None else loader(path)
 
 
-__all__ = ["TYRE_KINDS", "DugoffParams", "DugoffTyre", "Pac2002Params", "Pac2002Tyre",
-           "TyreModel", "TyreParams", "load_tyre_params", "make_tyre"]
+#: Plausible range of `with_cornering_scale` (worn tyres ~x1.2 stiffer, winter tyres ~x0.8).
+CORNERING_SCALE_RANGE = (0.5, 1.5)
+
+
+def with_cornering_scale(params: TyreParams, scale: float) -> TyreParams:
+    """`params` with the linear cornering stiffness multiplied by `scale` (1): PAC2002 via
+    its scaling factor LKY (Pacejka 2006 4.3.2: λKy scales K_y and nothing else), Dugoff via
+    its cornering stiffness. Friction limits and the longitudinal curve are unchanged."""
+    lo, hi = CORNERING_SCALE_RANGE
+    if not (math.isfinite(scale) and lo <= scale <= hi):
+        raise ConfigError(f"tyre cornering scale {scale!r}: must be in [{lo:g}, {hi:g}]")
+    if isinstance(params, Pac2002Params):
+        return dataclasses.replace(params, LKY=params.LKY * scale)
+    return dataclasses.replace(params, cornering_stiffness=params.cornering_stiffness * scale)
+
+
+__all__ = ["CORNERING_SCALE_RANGE", "TYRE_KINDS", "DugoffParams", "DugoffTyre",
+           "Pac2002Params", "Pac2002Tyre", "TyreModel", "TyreParams", "load_tyre_params",
+           "make_tyre", "with_cornering_scale"]
