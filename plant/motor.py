@@ -8,6 +8,12 @@ Motor-shaft quantities throughout: torque T [N·m], speed ω [rad/s] (ω = i_g �
 - Losses: P_loss = k_c T² + k_i |ω| + k_w |ω|³ + C (copper, iron, windage, electronics;
   Larminie & Lowry, standards.md 7.2), symmetric in T so motoring and regeneration lose the
   same power at the same operating point (the book: "identical efficiency").
+- Zero torque (|T| <= idle_torque): the inverter stops gating, so its switching and
+  conduction losses vanish, while the spinning PMSM keeps its magnet-driven iron loss and
+  its mechanical losses: P_loss = f_idle (k_i |ω| + k_w |ω|³ + C), with f_idle the motor's
+  share of the drive loss (1 − inverter_loss_share of plant/params/inverter.toml). Without
+  this the loss is convex in T with a torque-independent spin loss, and no torque split can
+  beat the even one (docs/energy.md).
 - Electrical (DC-link) power P_e = T ω + P_loss: this is eq 3.33 with the map's efficiency
   η = Tω/(Tω + P_loss) when motoring and η = (|Tω| − P_loss)/|Tω| when regenerating, and it
   stays finite where η → 0 (standstill, zero torque).
@@ -50,6 +56,8 @@ class MotorParams:
     iron_loss: float  # W·s/rad
     windage_loss: float  # W·s³/rad³
     constant_loss: float  # W
+    idle_torque: float  # N·m, |T| at or below which the inverter stops gating
+    idle_loss_factor: float  # 1, share of the zero-torque loss left when not gating
 
 
 class MotorModel:
@@ -82,8 +90,14 @@ class MotorModel:
         """Power lost in motor and inverter at (T, ω) [W]; works on floats and arrays."""
         p = self.params
         w = abs(speed_radps)
-        return (p.copper_loss * torque_nm * torque_nm + p.iron_loss * w
-                + p.windage_loss * w * w * w + p.constant_loss)
+        spin = p.iron_loss * w + p.windage_loss * w * w * w + p.constant_loss
+        gating = abs(torque_nm) > p.idle_torque
+        if isinstance(gating, bool | np.bool_):  # scalar torque: the 1 ms inner loop
+            if gating:
+                return p.copper_loss * torque_nm * torque_nm + spin
+            return p.idle_loss_factor * spin
+        return np.where(gating, p.copper_loss * torque_nm * torque_nm + spin,
+                        p.idle_loss_factor * spin)
 
     def electrical_power_w(self, torque_nm: Any, speed_radps: Any) -> Any:
         """DC-link power drawn by the inverter [W]; negative while regenerating."""
@@ -132,7 +146,8 @@ def calibrate_loss_scale(params: MotorParams, target_peak: float = 0.95,
     def peak_minus_target(s: float) -> float:
         scaled = MotorParams(params.reduction_ratio, params.peak_torque, params.peak_power,
                              params.max_speed, params.torque_time_constant, s * base[0],
-                             s * base[1], s * base[2], s * base[3])
+                             s * base[1], s * base[2], s * base[3], params.idle_torque,
+                             params.idle_loss_factor)
         return peak_efficiency(scaled)[0] - target_peak
 
     return float(brentq(peak_minus_target, 1e-3, 10.0, xtol=1e-10))

@@ -45,7 +45,8 @@ _SPECS: dict[str, tuple[Spec, ...]] = {
         Spec("peak_power", "W", 1e3, 5e5), Spec("max_speed", "rad/s", 10.0, 3000.0),
         Spec("torque_time_constant", "s", 1e-4, 0.1),
         Spec("copper_loss", "W/(N*m)^2", 0.0, 100.0), Spec("iron_loss", "W*s/rad", 0.0, 1e3),
-        Spec("windage_loss", "W*s^3/rad^3", 0.0, 1e-2), Spec("constant_loss", "W", 0.0, 5e3)),
+        Spec("windage_loss", "W*s^3/rad^3", 0.0, 1e-2), Spec("constant_loss", "W", 0.0, 5e3),
+        Spec("idle_torque", "N*m", 0.0, 10.0), Spec("idle_loss_factor", "1", 0.0, 1.0)),
     "brake": (
         Spec("max_torque_front", "N*m", 100.0, 10000.0),
         Spec("max_torque_rear", "N*m", 100.0, 10000.0), Spec("time_constant", "s", 1e-3, 0.5),

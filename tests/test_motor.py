@@ -83,3 +83,31 @@ def test_electrical_power_is_mechanical_plus_loss_and_regen_is_symmetric(
     assert eta[1] == pytest.approx(p[1] / (t[1] * w[1]))
     assert eta[2] == 0.0 and eta[3] == 0.0  # no mechanical work
     assert p[2] > 0 and p[3] > 0  # idle losses are still drawn
+
+
+def test_inverter_stops_gating_at_zero_torque(params: MotorParams) -> None:
+    """|T| <= idle_torque: the power stage loses nothing, the spinning PMSM keeps its share
+    of the zero-torque loss (iron + windage + electronics), the same both ways of rotation."""
+    m = MotorModel(params)
+    w = np.array([0.0, 100.0, 400.0, -400.0])
+    spin = (params.iron_loss * np.abs(w) + params.windage_loss * np.abs(w) ** 3
+            + params.constant_loss)
+    np.testing.assert_allclose(m.loss_w(np.zeros(4), w), params.idle_loss_factor * spin)
+    np.testing.assert_allclose(m.loss_w(np.full(4, params.idle_torque), w),
+                               params.idle_loss_factor * spin)
+    # Just above the threshold the inverter gates: the full loss, copper included.
+    t = params.idle_torque * 1.01
+    np.testing.assert_allclose(m.loss_w(np.full(4, t), w), spin + params.copper_loss * t * t)
+    # Scalar path (1 ms loop) equals the vectorised one.
+    for ti in (0.0, -0.004, 0.006, 40.0):
+        assert m.loss_w(ti, 300.0) == pytest.approx(float(m.loss_w(np.array([ti]), 300.0)[0]))
+    assert 0.0 < params.idle_loss_factor < 1.0 and 0.0 < params.idle_torque < 0.01
+
+
+def test_idle_loss_factor_is_the_motor_share_of_the_inverter_split(params: MotorParams) -> None:
+    """The loss split the inverter node uses for the temperatures (inverter.toml) and the
+    share left when the power stage stops gating must describe the same drive."""
+    from plant.nodes.inverter_logic import InverterParams
+
+    share = InverterParams.load().inverter_loss_share
+    assert params.idle_loss_factor == pytest.approx(1.0 - share)
