@@ -110,3 +110,12 @@ def test_table_saving_integrates_the_cells_the_trace_visits() -> None:
     even, saved = en.table_saving_wh(t, torque, v, table)
     assert even == pytest.approx(100.0 * 0.5, rel=1e-3)  # cell (0, 1) for half an hour
     assert saved == pytest.approx(60.0 * 0.5, rel=1e-3)
+
+
+def test_split_shares_tell_even_from_rear_only_drive() -> None:
+    tq = np.array([[10.0, 10.0, 10.0, 10.0],   # even
+                   [0.0, 0.0, 20.0, 20.0],     # rear only
+                   [15.0, 5.0, 10.0, 10.0],    # neither
+                   [0.0, 0.0, 0.0, 0.0]])      # not driving: not counted
+    even, rear = en.split_shares(tq)
+    assert even == pytest.approx(1 / 3) and rear == pytest.approx(1 / 3)

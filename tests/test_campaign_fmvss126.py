@@ -97,8 +97,19 @@ def test_yaw_rate_ratios_of_a_synthetic_trace() -> None:
 def test_first_reversed_peak_not_the_largest() -> None:
     t = np.arange(0.0, 5.0, 1e-3)
     r = -0.3 * _gauss(t, 1.5, 0.2) - 0.8 * _gauss(t, 3.0, 0.2)
-    tp, val = fa.yaw_rate_peak(t, r, 1, 1.0)
+    tp, val = fa.yaw_rate_peak(t, r, 1, 1.0, 4.0)
     assert tp == pytest.approx(1.5, abs=2e-3) and val == pytest.approx(-0.3, rel=1e-2)
+
+
+def test_spin_that_turns_back_only_after_cos_has_no_reversed_peak() -> None:
+    """A car that keeps yawing in the first direction through the reversed steer and wobbles
+    back after COS (seen at mu 0.5): the wobble is not the reversal's peak, the run fails."""
+    t, t0 = timebase(), 1.5
+    cos_true = t0 + 1 / F + DWELL
+    r = 1.0 * _gauss(t, t0 + 0.6, 0.5) - 0.09 * _gauss(t, cos_true + 0.45, 0.15)
+    with pytest.raises(fa.AnalysisError, match="no yaw-rate peak"):
+        fa.analyse_swd(t, swd_steer(t, 120.0, t0), r, np.zeros_like(t), direction=1,
+                       amplitude_deg=120.0, a_deg=24.0, gvwr_kg=1500.0)
 
 
 def test_spin_without_a_reversed_peak_raises() -> None:

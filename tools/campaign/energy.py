@@ -150,9 +150,24 @@ def table_saving_wh(t: FloatArray, wheel_torque_nm: FloatArray, vx: FloatArray,
     return (float(np.trapezoid(e, t)) / J_PER_WH, float(np.trapezoid(d, t)) / J_PER_WH)
 
 
+def split_shares(torques_nm: FloatArray, idle_nm: float = 0.01) -> tuple[float, float]:
+    """Over the driving samples (summed torque > 1 N·m): the share with all four motor
+    torques within 2 % of their mean (CTA's even split in charge) and the share with both
+    front motors idle (EETA's rear-axle drive in charge). torques_nm is (n, 4) [N·m]."""
+    tq = np.asarray(torques_nm, dtype=float)
+    total = tq.sum(axis=1)
+    drive = total > 1.0
+    if not drive.any():
+        return math.nan, math.nan
+    mean = total[drive, None] / 4.0
+    even = np.all(np.abs(tq[drive] - mean) <= 0.02 * np.abs(mean), axis=1)
+    rear = np.all(np.abs(tq[drive, :2]) <= idle_nm, axis=1)
+    return float(even.mean()), float(rear.mean())
+
+
 def _truth_arrays(outcome: object, ratio: float
                   ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """t, battery power, shaft power (n, 4), v_x and the summed motor torque (N·m)."""
+    """t, battery power, shaft power (n, 4), v_x and the motor torques (n, 4) [N·m]."""
     tb = outcome.truth()  # type: ignore[attr-defined]
 
     def col(name: str) -> FloatArray:
@@ -160,8 +175,8 @@ def _truth_arrays(outcome: object, ratio: float
 
     shaft = np.stack([col(f"motor_torque_{w}_nm") * ratio * col(f"omega_{w}_radps")
                       for w in WHEELS], axis=1)
-    motor_sum = np.sum([col(f"motor_torque_{w}_nm") for w in WHEELS], axis=0)
-    return col("t_s"), col("battery_power_w"), shaft, col("vx_mps"), motor_sum
+    torques = np.stack([col(f"motor_torque_{w}_nm") for w in WHEELS], axis=1)
+    return col("t_s"), col("battery_power_w"), shaft, col("vx_mps"), torques
 
 
 def _phase_windows(cycle: str, t_end: float) -> list[tuple[str, float, float]]:
@@ -230,8 +245,14 @@ def run(ctx: CampaignContext) -> ItemResult:
             opts = {"duration_s": QUICK_DURATION_S} if ctx.quick else {}
             out = ctx.session(name, cycle, allocation=alloc, **opts)
             result.runs.append(out.out.relative_to(ctx.out_dir))
-            t, pb, shaft, vx, motor_sum = _truth_arrays(out, ratio)
+            t, pb, shaft, vx, torques = _truth_arrays(out, ratio)
+            motor_sum = torques.sum(axis=1)
             traces[(cycle, alloc)] = (t, pb, vx)
+            # Who was in charge: the energy allocator's signature split, or something
+            # else (the arbiter's stability allocation, the fast path's limits).
+            even_share, rear_share = split_shares(torques)
+            result.metrics[f"{name}_even_split_share"] = Metric(round(even_share, 4), "1")
+            result.metrics[f"{name}_rear_only_share"] = Metric(round(rear_share, 4), "1")
             if alloc == "cta":
                 # The table's own prediction along the CTA trace: what the EETA traction
                 # split should save on these operating points (the explanation of the

@@ -18,7 +18,8 @@ Processing (S1b 7.10):
   the first steer; COS = the time the angle returns to zero at the end of the input (the
   first zero crossing after the dwell's peak), both linearly interpolated;
 * psi_dot_peak = first local peak of yaw rate caused by the steering reversal (sign opposite
-  to the first steer); YRR(t) = psi_dot(COS + t) / psi_dot_peak, interpolated;
+  to the first steer, between the reversal and COS); YRR(t) = psi_dot(COS + t) /
+  psi_dot_peak, interpolated;
 * lateral displacement: a_y integrated twice (trapezoid) from BOS with velocity and
   displacement zero there, interpolated at BOS + 1.07 s, counted positive in the direction
   of the first steer.
@@ -165,16 +166,19 @@ def steering_reversal(t: FloatArray, steer_deg: FloatArray, direction: int,
 
 
 def yaw_rate_peak(t: FloatArray, yaw_rate: FloatArray, direction: int,
-                  reversal: float) -> tuple[float, float]:
+                  reversal: float, end: float) -> tuple[float, float]:
     """(time, value) of the first local yaw-rate peak produced by the steering reversal.
 
-    Searched after the reversal for the first local extremum of sign -direction; a yaw rate
-    that never turns (a spin in the first direction) has no such peak and raises."""
-    m = t >= reversal
+    Searched between the reversal and `end` (COS: the peak the reversed steer produces lies
+    inside the reversed lobe) for the first local extremum of sign -direction. A car whose
+    yaw rate never turns while the reversed steer is applied (a spin in the first
+    direction) has no such peak and raises; a later wobble of the other sign is not it."""
+    m = (t >= reversal) & (t <= end)
     s = -direction * yaw_rate[m]
     peaks, _ = find_peaks(s, height=0.0)
     if len(peaks) == 0:
-        raise AnalysisError(f"no yaw-rate peak of the reversed sign after {reversal:.3f} s")
+        raise AnalysisError(f"no yaw-rate peak of the reversed sign between the reversal "
+                            f"({reversal:.3f} s) and {end:.3f} s")
     i = int(peaks[0])
     return float(t[m][i]), float(yaw_rate[m][i])
 
@@ -243,7 +247,7 @@ def analyse_swd(t: FloatArray, steer_deg: FloatArray, yaw_rate_radps: FloatArray
     bos = beginning_of_steer(t, sw, direction, rng[1])
     cos_ = completion_of_steer(t, sw, direction, bos)
     rev = steering_reversal(t, sw, direction, bos)
-    tp, peak = yaw_rate_peak(t, r, direction, rev)
+    tp, peak = yaw_rate_peak(t, r, direction, rev, cos_)
     for dt_after in (YRR_1_T, YRR_175_T):
         if cos_ + dt_after > t[-1]:
             raise AnalysisError(f"trace ends at {t[-1]:.3f} s, before COS + {dt_after} s "
