@@ -43,9 +43,9 @@ PHASES: dict[str, tuple[tuple[str, float, float], ...]] = {
     "wltc": (("low", 0.0, 589.0), ("medium", 589.0, 1022.0), ("high", 1022.0, 1477.0),
              ("extra_high", 1477.0, 1800.0)),
 }
-#: Quick form: the first elementary urban cycle of the NEDC (195 s) would take ~10 min of
-#: wall time per run on a shared box; 120 s covers two of its three speed hills (15 and
-#: 32 km/h, with their braking) and the WLTC's first 120 s (to 25 km/h and back).
+#: Quick form: 120 s covers two of the three speed hills of the NEDC's first elementary
+#: urban cycle (15 and 32 km/h, with their braking) and the WLTC's first 120 s; one such
+#: NEDC run took ~40 min of wall time on the shared 2-core box (docs/energy.md).
 QUICK_DURATION_S = 120.0
 ALLOCATIONS = ("eeta", "cta")
 
