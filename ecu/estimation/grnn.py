@@ -8,7 +8,7 @@ the best bracket.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,14 +26,19 @@ def features(slip: Array, tan_alpha: Array, fx_norm: Array, fy_norm: Array) -> A
                     axis=-1)
 
 
-def _kernel_weights(C: Array, Xq: Array, sigma: float) -> Array:
-    d2 = (np.sum(Xq * Xq, axis=1)[:, None] + np.sum(C * C, axis=1)[None, :]
-          - 2.0 * Xq @ C.T)
-    d2 = np.maximum(d2, 0.0)
+def _kernel_weights(C: Array, Xq: Array, sigma: float, c_sq: Array | None = None) -> Array:
+    """Normalised kernel weights (k, N); `c_sq` = Σ C² per centre if precomputed."""
+    if c_sq is None:
+        c_sq = np.sum(C * C, axis=1)
+    d2 = np.sum(Xq * Xq, axis=1)[:, None] + c_sq[None, :] - 2.0 * Xq @ C.T
+    np.maximum(d2, 0.0, out=d2)
     # Shift by the row minimum: the ratio is unchanged and exp never underflows to 0/0,
     # which is what makes σ → 0 a clean nearest-neighbour limit.
-    w = np.exp(-(d2 - d2.min(axis=1, keepdims=True)) / (2.0 * sigma * sigma))
-    return np.asarray(w / w.sum(axis=1, keepdims=True), dtype=float)
+    d2 -= d2.min(axis=1, keepdims=True)
+    d2 /= -(2.0 * sigma * sigma)
+    w = np.exp(d2, out=d2)
+    w /= w.sum(axis=1, keepdims=True)
+    return w
 
 
 @dataclass(frozen=True)
@@ -45,6 +50,11 @@ class Grnn:
     lo: Array  # (d,), raw value mapped to 0
     hi: Array  # (d,), raw value mapped to 1
     sigma: float
+    # Per-query invariants, set in __post_init__: squared centre norms, the scaling span,
+    # the centres transposed (C-contiguous) for the (k, d) @ (d, N) product.
+    _c_sq: Array = field(init=False, repr=False, compare=False)
+    _span: Array = field(init=False, repr=False, compare=False)
+    _centres_t: Array = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         n, d = self.centres.shape
@@ -53,14 +63,23 @@ class Grnn:
                               f"targets {self.targets.shape}, lo {self.lo.shape}")
         if not (self.sigma > 0.0 and np.all(self.hi > self.lo)):
             raise ConfigError(f"grnn: sigma {self.sigma!r} must be > 0 and hi > lo")
+        # The dataclass is frozen, hence object.__setattr__.
+        object.__setattr__(self, "_c_sq", np.sum(self.centres * self.centres, axis=1))
+        object.__setattr__(self, "_span", self.hi - self.lo)
+        object.__setattr__(self, "_centres_t", np.ascontiguousarray(self.centres.T))
 
     def normalise(self, X: Array) -> Array:
-        return (np.asarray(X, dtype=float) - self.lo) / (self.hi - self.lo)
+        return np.asarray((np.asarray(X, dtype=float) - self.lo) / self._span, dtype=float)
+
+    def _weights(self, X: Array, sigma: float | None) -> Array:
+        Xn = np.clip(self.normalise(np.atleast_2d(X)), 0.0, 1.0)
+        return _kernel_weights(self._centres_t.T, Xn, self.sigma if sigma is None else sigma,
+                               self._c_sq)
 
     def predict(self, X: Array, sigma: float | None = None) -> Array:
         """μ̂ for raw inputs X (k, d); inputs outside the training range are clipped to it
         (a GRNN cannot extrapolate, and the clipped point is the nearest trained one)."""
-        return self.predict_with_variance(X, sigma)[0]
+        return np.asarray(self._weights(X, sigma) @ self.targets, dtype=float)
 
     def predict_with_variance(self, X: Array, sigma: float | None = None) -> tuple[Array, Array]:
         """μ̂ and the kernel-weighted conditional variance E[μ²|x] − μ̂² of the targets.
@@ -68,8 +87,7 @@ class Grnn:
         The variance says how much the input actually tells about μ: in the linear tyre range
         all μ produce the same forces, the neighbours' targets spread over the whole grid
         and the variance is large; near saturation it is small."""
-        Xn = np.clip(self.normalise(np.atleast_2d(X)), 0.0, 1.0)
-        w = _kernel_weights(self.centres, Xn, self.sigma if sigma is None else sigma)
+        w = self._weights(X, sigma)
         mean = w @ self.targets
         var = np.maximum(w @ (self.targets * self.targets) - mean * mean, 0.0)
         return mean, var

@@ -38,7 +38,11 @@ _MAX_SLIP = 0.99  # Dugoff's (1 - |s|) vanishes at |s| = 1
 
 class ModelInputs:
     """Exogenous inputs of one step (FL, FR, RL, RR order for arrays of four) and the
-    state-independent quantities derived from them."""
+    state-independent quantities derived from them.
+
+    Built once per step from arrays of four: the derived quantities are computed on Python
+    floats (a numpy call on a 4-vector costs ~0.5-1 µs, the float arithmetic a few tens of
+    ns) and packed into one array each for the (2n+1)-point broadcasts of f and h."""
 
     def __init__(self, model: PlanarModel, delta: float, fx: Array, fz: Array, mu: Array,
                  wheel_speed: Array, c_alpha: Array, c_x: Array) -> None:
@@ -53,22 +57,38 @@ class ModelInputs:
         self.cos_d = np.array([cd, cd, 1.0, 1.0])
         self.sin_d = np.array([sd, sd, 0.0, 0.0])
         self.tan_d = np.array([td, td, 0.0, 0.0])
-        fxc, fxs = fx * self.cos_d, fx * self.sin_d
+        f0, f1, f2, f3 = fx.tolist()
+        xf, _, xr, _ = model.x_list
+        yl, yr, yl2, yr2 = model.y_list
         # Body-frame sums are affine in the lateral-force states:
-        # [ΣX, ΣY, Mz] = const + Fy @ G, with Mz = Σ (x_i Y_i − y_i X_i).
-        self.force_const = np.array([fxc.sum(), fxs.sum(),
-                                     fxs @ model.x_pos - fxc @ model.y_pos])
-        self.force_gain = np.stack([-self.sin_d, self.cos_d,
-                                    self.cos_d * model.x_pos + self.sin_d * model.y_pos], axis=1)
-        self.rw = model.R * wheel_speed
+        # [ΣX, ΣY, Mz] = const + Fy @ G, with Mz = Σ (x_i Y_i − y_i X_i). Rear wheels are
+        # not steered (cos 1, sin 0).
+        fxc0, fxc1, fxs0, fxs1 = f0 * cd, f1 * cd, f0 * sd, f1 * sd
+        self.force_const = np.array([
+            fxc0 + fxc1 + f2 + f3,
+            fxs0 + fxs1,
+            (fxs0 + fxs1) * xf - (fxc0 * yl + fxc1 * yr + f2 * yl2 + f3 * yr2)])
+        self.force_gain = np.array([[-sd, cd, cd * xf + sd * yl],
+                                    [-sd, cd, cd * xf + sd * yr],
+                                    [-0.0, 1.0, xr],
+                                    [-0.0, 1.0, xr]])
+        rw = model.R * wheel_speed
+        self.rw = rw
         self.known = np.isfinite(wheel_speed)
         self.all_known = bool(self.known.all())
-        self.rw_den = np.maximum(np.abs(self.rw), model.v_min)
-        self.slip_fallback = np.clip(fx / np.maximum(c_x, 1.0), -0.1, 0.1)
-        s_lin = np.clip(fx / np.maximum(c_x, 1.0), -0.05, 0.05)
-        # Inverse of the slip definition: driving Rω = v/(1-s), braking Rω = v(1+s).
-        self.speed_gain = np.where(s_lin >= 0.0, 1.0 / (1.0 - s_lin), 1.0 + s_lin)
-        self.mu_fz_half = 0.5 * mu * np.maximum(fz, 0.0)
+        v_min = model.v_min
+        self.rw_den = np.array([max(abs(v), v_min) for v in rw.tolist()])
+        fallback, gain = [], []
+        for f, c in zip((f0, f1, f2, f3), c_x.tolist(), strict=True):
+            q = f / max(c, 1.0)
+            fallback.append(min(max(q, -0.1), 0.1))
+            s_lin = min(max(q, -0.05), 0.05)
+            # Inverse of the slip definition: driving Rω = v/(1-s), braking Rω = v(1+s).
+            gain.append(1.0 / (1.0 - s_lin) if s_lin >= 0.0 else 1.0 + s_lin)
+        self.slip_fallback = np.array(fallback)
+        self.speed_gain = np.array(gain)
+        self.mu_fz_half = np.array([0.5 * m * max(z, 0.0)
+                                    for m, z in zip(mu.tolist(), fz.tolist(), strict=True)])
 
 
 class PlanarModel:
@@ -84,6 +104,13 @@ class PlanarModel:
                                -v.cg_to_rear_axle, -v.cg_to_rear_axle])
         self.y_pos = np.array([v.track_front, -v.track_front,
                                v.track_rear, -v.track_rear]) / 2.0
+        self.x_list: list[float] = self.x_pos.tolist()
+        self.y_list: list[float] = self.y_pos.tolist()
+        # Load-transfer factors of vertical_loads (same expressions, evaluated once).
+        L = v.wheelbase
+        self._lon_k = v.cg_height / (2.0 * L)
+        self._lat_f_k = v.cg_height * v.cg_to_rear_axle / (v.track_front * L)
+        self._lat_r_k = v.cg_height * v.cg_to_front_axle / (v.track_rear * L)
         self.aero = 0.5 * v.air_density * v.drag_coefficient * v.frontal_area
         self.v_min = params.ukf.min_speed
         self.sigma_rel = params.ukf.relaxation_length
@@ -98,6 +125,9 @@ class PlanarModel:
         k = params.cornering_load_shape * params.nominal_load
         self._shape_k = k
         self._shape_static = np.sin(2.0 * np.arctan(self.fz_static / k))
+        self._fz_static_list: list[float] = self.fz_static.tolist()
+        # c_alpha_static / shape_static per wheel, the load-independent factor.
+        self._c_alpha_k: list[float] = (self.c_alpha_static / self._shape_static).tolist()
 
     def inputs(self, delta: float, fx: Array, fz: Array, mu: Array, wheel_speed: Array,
                c_alpha: Array, c_x: Array) -> ModelInputs:
@@ -106,20 +136,22 @@ class PlanarModel:
     # -- loads and stiffnesses -------------------------------------------------------------
     def vertical_loads(self, ax: float, ay: float) -> Array:
         """Quasi-static loads (algorithms.md §1) from measured specific forces; ≥ 0."""
-        v = self.p.vehicle
-        L = v.wheelbase
-        lon = self.m * ax * v.cg_height / (2.0 * L)
-        lat_f = self.m * ay * v.cg_height * v.cg_to_rear_axle / (v.track_front * L)
-        lat_r = self.m * ay * v.cg_height * v.cg_to_front_axle / (v.track_rear * L)
-        fz = self.fz_static + np.array([-lon - lat_f, -lon + lat_f, lon - lat_r, lon + lat_r])
-        return np.maximum(fz, 0.0)
+        lon = self.m * ax * self._lon_k
+        lat_f = self.m * ay * self._lat_f_k
+        lat_r = self.m * ay * self._lat_r_k
+        s0, s1, s2, s3 = self._fz_static_list
+        # max(x, 0.0) keeps a NaN (as np.maximum does): 0.0 > NaN is False.
+        return np.array([max(s0 + (-lon - lat_f), 0.0), max(s1 + (-lon + lat_f), 0.0),
+                         max(s2 + (lon - lat_r), 0.0), max(s3 + (lon + lat_r), 0.0)])
 
     def cornering_stiffness(self, fz: Array, axle_scale: Array) -> Array:
         """Per-wheel cornering stiffness [N/rad]: reference value at static load, PAC2002
         load shape sin(2 atan(Fz/(PKY2 Fz0))), times the estimated axle scale (front, rear)."""
-        shape = np.sin(2.0 * np.arctan(fz / self._shape_k)) / self._shape_static
-        scale = np.array([axle_scale[0], axle_scale[0], axle_scale[1], axle_scale[1]])
-        return np.asarray(self.c_alpha_static * shape * scale, dtype=float)
+        k = self._shape_k
+        sf, sr = float(axle_scale[0]), float(axle_scale[1])
+        c = self._c_alpha_k
+        return np.array([c[i] * math.sin(2.0 * math.atan(z / k)) * (sf if i < 2 else sr)
+                         for i, z in enumerate(fz.tolist())])
 
     def slip_stiffness(self, fz: Array) -> Array:
         return np.asarray(self.p.longitudinal_slip_stiffness * fz, dtype=float)

@@ -8,6 +8,12 @@ overhead-dominated, so one call per step instead of 15 is what keeps the 10 ms t
 The filter never lets a non-finite number or a non-positive-definite covariance into its
 state: the factorisation symmetrises, retries with growing jitter and finally projects onto
 the positive-definite cone (eigenvalue clipping); every recovery is counted.
+
+Hot path (benchmarks/estimation_step.py): LAPACK is called directly through
+scipy.linalg.lapack (dpotrf for the factor, dposv for the gain): numpy.linalg's wrappers
+(errstate context, type dispatch) cost ~3x the factorisation itself at n = 7, and numpy's
+cholesky is the same dpotrf (bit-identical factor, measured). Sigma points are written into
+one preallocated array instead of concatenating three temporaries.
 """
 
 from __future__ import annotations
@@ -18,10 +24,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import lapack
 
 from dbc.errors import ConfigError
 
 Array = NDArray[np.float64]
+_dpotrf = lapack.dpotrf  # (a, lower, clean) -> (factor, info); info > 0: not PD
+_dposv = lapack.dposv  # (a, b) -> (factor, solution, info)
 ProcessFn = Callable[[Array], Array]
 MeasurementFn = Callable[[Array], Array]
 
@@ -59,10 +68,9 @@ def robust_cholesky(P: Array) -> tuple[Array, int]:
     nearest positive-definite matrix in the Frobenius norm (Higham 1988).
     """
     S: Array = 0.5 * (P + P.T)
-    try:
-        return np.asarray(np.linalg.cholesky(S), dtype=float), 0
-    except np.linalg.LinAlgError:
-        pass
+    L, info = _dpotrf(S, lower=1, clean=1)
+    if info == 0:  # the common case; info > 0 (not PD, or NaN on the diagonal): repair
+        return L, 0
     scale = max(float(np.mean(np.abs(np.diag(S)))), 1e-300)
     jitter = 1e-9 * scale
     eye = np.eye(S.shape[0])
@@ -103,14 +111,18 @@ class UnscentedKalmanFilter:
         self.x = x0.copy()
         self.P = 0.5 * (P0 + P0.T)
         self.cholesky_repairs = 0
-        self._last_good = (self.x.copy(), self.P.copy())
 
     def sigma_points(self, x: Array, P: Array) -> Array:
         """(2n+1, n) array: x, x + c·Lᵢ, x − c·Lᵢ."""
         L, repairs = robust_cholesky(P)
         self.cholesky_repairs += repairs
         d = self.weights.c * L.T  # rows are the scaled columns of L
-        return np.concatenate((x[None, :], x[None, :] + d, x[None, :] - d))
+        n = self.n
+        chi = np.empty((2 * n + 1, n))
+        chi[0] = x
+        np.add(x, d, out=chi[1:n + 1])
+        np.subtract(x, d, out=chi[n + 1:])
+        return chi
 
     def _moments(self, Y: Array) -> tuple[Array, Array]:
         w = self.weights
@@ -170,43 +182,51 @@ class UnscentedKalmanFilter:
         w = self.weights
         dX = (chi - self.x).T * w.wc  # (n, 2n+1), covariance-weighted deviations
 
-        def stats(idx: NDArray[np.intp]) -> tuple[Array, Array, Array]:
-            Z = Z_all[:, idx]
+        def stats(idx: NDArray[np.intp] | None) -> tuple[Array, Array, Array]:
+            # idx None: all components (no fancy-indexing copies on the common path)
+            Z = Z_all if idx is None else Z_all[:, idx]
             z_hat = w.wm @ Z
             dZ = Z - z_hat
-            S = (dZ.T * w.wc) @ dZ + R[idx[:, None], idx]
-            return dZ, S, z[idx] - z_hat
+            S = (dZ.T * w.wc) @ dZ + (R if idx is None else R[idx[:, None], idx])
+            return dZ, S, (z if idx is None else z[idx]) - z_hat
 
-        idx = np.flatnonzero(used)
-        if idx.size == 0:
+        idx: NDArray[np.intp] | None = None if used.all() else np.flatnonzero(used)
+        if idx is not None and idx.size == 0:
             return UpdateResult(np.zeros(0), np.zeros((0, 0)), 0.0, used)
         dZ, S, nu = stats(idx)
-        gates = np.broadcast_to(np.asarray(gate, dtype=float), (m,))[idx]
+        gates = np.asarray(gate, dtype=float)
+        if gates.ndim and idx is not None:
+            gates = gates[idx]
         bad = np.abs(nu) > gates * np.sqrt(np.diag(S))
         if bad.any():
-            used[idx[bad]] = False
+            used[np.flatnonzero(used)[bad]] = False
             idx = np.flatnonzero(used)
             if idx.size == 0:
                 return UpdateResult(np.zeros(0), np.zeros((0, 0)), 0.0, used)
             dZ, S, nu = stats(idx)
         C = dX @ dZ
-        # S = H P Hᵀ + R with R > 0 is symmetric positive definite; at m ≤ 7 one inverse
-        # is cheaper than two triangular solves through numpy's call overhead.
-        S_inv = np.linalg.inv(S)
-        K = C @ S_inv
-        Knu = K @ nu
-        x = self.x + Knu
-        P = self.P - K @ C.T  # = P⁻ − K S Kᵀ since K S = C
+        # S = H P Hᵀ + R with R > 0 is symmetric positive definite: one Cholesky solve
+        # S [Kᵀ | S⁻¹ν] = [Cᵀ | ν] gives the gain and the NIS in a single LAPACK call.
+        k = nu.shape[0]
+        rhs = np.empty((k, self.n + 1))
+        rhs[:, :self.n] = C.T
+        rhs[:, self.n] = nu
+        _, sol, info = _dposv(S, rhs)
+        if info != 0:  # numerically indefinite S: the general inverse (raises if singular)
+            sol = np.linalg.inv(S) @ rhs
+        Kt = sol[:, :self.n]  # Kᵀ = S⁻¹ Cᵀ
+        x = self.x + nu @ Kt
+        P = self.P - C @ Kt  # = P⁻ − K S Kᵀ since K S = C
         self._commit(x, P)
-        return UpdateResult(nu, S, float(nu @ S_inv @ nu), used)
+        return UpdateResult(nu, S, float(nu @ sol[:, self.n]), used)
 
     def _commit(self, x: Array, P: Array) -> None:
         # A non-finite result (e.g. from a model evaluated far outside its range) must not
-        # become the state: keep the last good estimate and count it as a repair.
+        # become the state: keep the last good estimate and count it as a repair. x and P
+        # are only ever replaced, never modified in place, so the current state *is* the
+        # last good one.
         if math.isfinite(float(x.sum()) + float(P.sum())):  # NaN/inf propagate into sums
             self.x = x
             self.P = 0.5 * (P + P.T)
-            self._last_good = (self.x.copy(), self.P.copy())
         else:
             self.cholesky_repairs += 1
-            self.x, self.P = (a.copy() for a in self._last_good)
