@@ -1,32 +1,50 @@
-"""Cost of one 10 ms estimation step (UKF + friction + cornering RLS).
+"""Cost of the ECU's 10 ms step: (a) the estimator alone, (b) the whole controller step.
 
-`python benchmarks/estimation_step.py [model.npz]`          timing (median, p99)
-`python benchmarks/estimation_step.py --accuracy [model.npz]` also the synthetic accuracy
-table of docs/estimation.md (RMS errors against the test-tyre truth of the tests).
+    python benchmarks/estimation_step.py [--mu 1.0 0.5] [--passes 3]
+    python benchmarks/estimation_step.py --accuracy [model.npz]   # synthetic accuracy table
 
-Runs the `Estimator` on a synthetic weaving + traction manoeuvre (test tyre truth, sensor
-noise) and prints median and p99 of the per-step wall time, and the machine. The friction
-model is trained on the test tyre of tests/test_est_support.py with the reduced grid, or
-loaded from a file given as the first argument (e.g. the generated ecu/data/grnn_*.npz).
-Timings on a shared machine are noisy: compare medians, read p99 as an upper bound.
+Inputs are what the ECU really feeds these functions: one lockstep closed loop per μ
+(`ddev-hil run dlc --bus lockstep --dyc immc --allocation kkt --mu MU`) records every
+`EstimatorInputs` given to `Estimator.step` and every `ControlInputs` given to the 10 ms
+task's `EstimatingController.step` (ecu/node.py `slow_step` calls `controller.step(inputs,
+release_ns)`). Both sequences are then replayed `--passes` times into fresh instances
+(`Estimator(load_estimation_params(), load_friction_model(FRICTION_MODEL_FILE))` and
+`build_controller("immc", "kkt")`), timing each call: wall time and thread CPU time, p50 /
+p99 / max over all steps of all passes (the first 5 steps of each pass — UKF start — are
+left out). Also printed: the same calls timed inside the closed loop itself (plant in the
+same process, so caches are shared as in lockstep).
+
+On a shared machine wall-time percentiles include preemption by other processes; the
+thread CPU time does not (but still sees cache and SMT interference). Quote both, with the
+load average printed on the last line.
+
+`--accuracy` prints the synthetic accuracy table of docs/estimation.md (RMS errors against
+the test-tyre truth of tests/test_est_support.py) for the model file given (default: the
+small test model).
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 import sys
+import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import scipy
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from test_est_support import simulate_truth, small_friction_model  # noqa: E402
-
+from ecu.controller import FRICTION_MODEL_FILE, EstimatingController, build_controller  # noqa: E402
 from ecu.estimation import Estimator, load_estimation_params, load_friction_model  # noqa: E402
+
+WARMUP = 5  # steps per pass left out (UKF start, first-call allocations)
 
 CASES = (
     ("weave 0.5 Hz, mu 1.0", lambda t: 1.2 * np.sin(2 * np.pi * 0.5 * t), lambda t: [15.0] * 4,
@@ -38,7 +56,11 @@ CASES = (
 )
 
 
-def accuracy(model, params) -> None:
+def accuracy(model_file: str | None) -> None:
+    from test_est_support import simulate_truth, small_friction_model
+
+    model = load_friction_model(Path(model_file)) if model_file else small_friction_model()
+    params = load_estimation_params()
     print("case | RMS vx m/s | RMS beta deg | RMS yaw rate deg/s | RMS axle Fy / peak | "
           "mu_axle end (F, R) | mu_side end (L, R)")
     for name, steer, torque, mu in CASES:
@@ -58,31 +80,109 @@ def accuracy(model, params) -> None:
               f"{e.mu_side[0]:.2f}, {e.mu_side[1]:.2f}")
 
 
-def main() -> int:
-    args = [a for a in sys.argv[1:] if a != "--accuracy"]
-    model = load_friction_model(Path(args[0])) if args else small_friction_model()
-    params = load_estimation_params()
-    if "--accuracy" in sys.argv[1:]:
-        accuracy(model, params)
-    data = simulate_truth(
-        20.0, lambda t: 1.2 * np.sin(2 * np.pi * 0.5 * t),
-        lambda t: [40.0 * np.sin(2 * np.pi * 0.2 * t)] * 4, mu=0.8)
-    est = Estimator(params, model)
-    wall, cpu = [], []
-    for k, (_, _, inp) in enumerate(data):
-        t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
-        est.step(inp, (k + 1) * 10_000_000)
-        cpu.append(time.thread_time_ns() - c0)
-        wall.append(time.perf_counter_ns() - t0)
+def capture(mu: float) -> tuple[list[tuple[Any, int]], list[tuple[Any, int]],
+                                dict[str, list[int]]]:
+    """(estimator calls, controller calls, in-loop wall ns per call) of one lockstep DLC."""
+    from tools.cli import main
+
+    est_calls: list[tuple[Any, int]] = []
+    ctl_calls: list[tuple[Any, int]] = []
+    in_loop: dict[str, list[int]] = {"estimator": [], "controller": []}
+    est_step, ctl_step = Estimator.step, EstimatingController.step
+
+    def wrap(fn: Callable[..., Any], calls: list[tuple[Any, int]], key: str
+             ) -> Callable[..., Any]:
+        def wrapper(self: Any, inputs: Any, now_ns: int) -> Any:
+            calls.append((inputs, now_ns))
+            t0 = time.perf_counter_ns()
+            out = fn(self, inputs, now_ns)
+            in_loop[key].append(time.perf_counter_ns() - t0)
+            return out
+        return wrapper
+
+    Estimator.step = wrap(est_step, est_calls, "estimator")  # type: ignore[method-assign]
+    EstimatingController.step = wrap(  # type: ignore[method-assign]
+        ctl_step, ctl_calls, "controller")
+    try:
+        with tempfile.TemporaryDirectory() as d, open(os.devnull, "w") as null:
+            stdout, sys.stdout = sys.stdout, null
+            try:
+                rc = main(["run", "dlc", "--bus", "lockstep", "--dyc", "immc",
+                           "--allocation", "kkt", "--mu", str(mu), "--out", str(Path(d) / "r")])
+            finally:
+                sys.stdout = stdout
+    finally:
+        Estimator.step, EstimatingController.step = est_step, ctl_step  # type: ignore[method-assign]
+    if rc != 0 or not est_calls:
+        raise SystemExit(f"lockstep DLC at mu {mu} failed (rc {rc})")
+    return est_calls, ctl_calls, in_loop
+
+
+def replay(make: Callable[[], Any], calls: list[tuple[Any, int]], passes: int
+           ) -> tuple[list[int], list[int]]:
+    wall: list[int] = []
+    cpu: list[int] = []
+    for _ in range(passes):
+        obj = make()
+        for k, (inputs, now_ns) in enumerate(calls):
+            t0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+            obj.step(inputs, now_ns)
+            c1, t1 = time.thread_time_ns(), time.perf_counter_ns()
+            if k >= WARMUP:
+                wall.append(t1 - t0)
+                cpu.append(c1 - c0)
+    return wall, cpu
+
+
+def line(name: str, ns: list[int]) -> str:
+    us = np.asarray(ns, dtype=float) / 1e3
+    return (f"  {name:34s} p50 {np.percentile(us, 50):7.0f} us  p99 {np.percentile(us, 99):7.0f}"
+            f" us  max {us.max():7.0f} us  (n={us.size})")
+
+
+def machine() -> str:
+    model = ""
+    try:
+        for ln in Path("/proc/cpuinfo").read_text().splitlines():
+            if ln.startswith("model name"):
+                model = ln.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
     load = os.getloadavg()
-    for name, series in (("wall", wall), ("thread CPU", cpu)):
-        us = np.array(series[50:]) / 1e3  # skip warm-up (first-call allocations)
-        print(f"estimation step ({name}): median {np.median(us):.0f} us, "
-              f"p99 {np.percentile(us, 99):.0f} us, max {us.max():.0f} us over {us.size} steps "
-              f"({model.grnn.centres.shape[0]} GRNN centres)")
-    print(f"machine: {platform.machine()} {os.cpu_count()} cpu, {platform.python_implementation()} "
-          f"{platform.python_version()}, numpy {np.__version__}, load average "
-          f"{load[0]:.1f}/{load[1]:.1f} (shared box)")
+    return (f"machine: {platform.machine()} {model}, {os.cpu_count()} cpu, "
+            f"{platform.python_implementation()} {platform.python_version()}, numpy "
+            f"{np.__version__}, scipy {scipy.__version__}, load average {load[0]:.1f}/"
+            f"{load[1]:.1f}/{load[2]:.1f} (a load above ~1 means a shared box)")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mu", type=float, nargs="+", default=[1.0, 0.5])
+    ap.add_argument("--passes", type=int, default=3)
+    ap.add_argument("--accuracy", nargs="?", const="", default=None, metavar="MODEL",
+                    help="print the synthetic accuracy table instead (optional model .npz)")
+    args = ap.parse_args()
+    if args.accuracy is not None:
+        accuracy(args.accuracy or None)
+        print(machine())
+        return 0
+    params = load_estimation_params()
+    model = load_friction_model(FRICTION_MODEL_FILE)
+    for mu in args.mu:
+        est_calls, ctl_calls, in_loop = capture(mu)
+        print(f"DLC 80 km/h, mu {mu:g}, --dyc immc --allocation kkt: {len(est_calls)} "
+              f"estimator / {len(ctl_calls)} controller calls, {args.passes} replay passes, "
+              f"{model.grnn.centres.shape[0]} GRNN centres")
+        ew, ec = replay(lambda: Estimator(params, model), est_calls, args.passes)
+        cw, cc = replay(lambda: build_controller("immc", "kkt"), ctl_calls, args.passes)
+        print(line("(a) Estimator.step, wall", ew))
+        print(line("(a) Estimator.step, thread CPU", ec))
+        print(line("(b) controller step, wall", cw))
+        print(line("(b) controller step, thread CPU", cc))
+        print(line("(a) in the closed loop, wall", in_loop["estimator"][WARMUP:]))
+        print(line("(b) in the closed loop, wall", in_loop["controller"][WARMUP:]))
+    print(machine())
     return 0
 
 

@@ -118,3 +118,19 @@ def test_non_finite_model_output_keeps_last_good_state() -> None:
     ukf.predict(lambda X: X * np.nan, np.eye(2))
     np.testing.assert_array_equal(ukf.x, np.ones(2))
     assert ukf.cholesky_repairs == 1
+
+
+def test_update_with_indefinite_innovation_covariance_uses_the_general_inverse() -> None:
+    # S = P + R = [[1.1, 2], [2, 1.1]] (eigenvalues 3.1, -0.9) is not positive definite, so
+    # the Cholesky solve of the gain fails; the fallback must still give the Kalman formulas
+    # K = P S⁻¹, P - K S Kᵀ.
+    ukf = UnscentedKalmanFilter(np.zeros(2), np.eye(2), 1.0, 2.0, 0.0)
+    R = np.array([[0.1, 2.0], [2.0, 0.1]])
+    z = np.array([1.0, 2.0])
+    res = ukf.update(z, lambda X: X.copy(), R)
+    S = np.eye(2) + R
+    K = np.linalg.inv(S)
+    np.testing.assert_allclose(res.innovation_cov, S, atol=1e-12)
+    np.testing.assert_allclose(ukf.x, K @ z, rtol=1e-12)
+    np.testing.assert_allclose(ukf.P, np.eye(2) - K @ S @ K.T, rtol=1e-12, atol=1e-12)
+    assert res.nis == pytest.approx(float(z @ np.linalg.solve(S, z)), rel=1e-12)

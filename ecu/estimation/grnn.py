@@ -36,6 +36,13 @@ def _kernel_weights(C: Array, Xq: Array, sigma: float, c_sq: Array | None = None
     # which is what makes σ → 0 a clean nearest-neighbour limit.
     d2 -= d2.min(axis=1, keepdims=True)
     d2 /= -(2.0 * sigma * sigma)
+    # Clamp the exponent at -700 (exp = 9.9e-305, still a normal number): below about
+    # -708 exp underflows into subnormals, where numpy leaves its SIMD path — measured
+    # 2.7 ms instead of 8 µs for 4 x 1500 arguments near -720. The weights this changes are
+    # < 1e-304 against the row's largest weight of exactly 1, so even all N = 1500 of them
+    # together move the normalised weights by < 2e-301: nothing a double can represent
+    # next to 1.
+    np.maximum(d2, -700.0, out=d2)
     w = np.exp(d2, out=d2)
     w /= w.sum(axis=1, keepdims=True)
     return w
