@@ -72,6 +72,7 @@ class CorneringStiffnessRls:
         self.theta = np.ones(2)
         self.P0 = np.eye(2) * tuning.initial_std_compliance ** 2
         self.P = self.P0.copy()
+        self._trace0 = float(np.trace(self.P0))
         self.filter = _Lowpass2(6, tuning.filter_cutoff)
         self._hist: list[Array] = []
         self.updates = 0
@@ -79,8 +80,8 @@ class CorneringStiffnessRls:
     @property
     def scale(self) -> Array:
         """Estimated C / C_nom per axle (front, rear), clipped to the plausible band."""
-        return np.clip(1.0 / np.maximum(self.theta, 1e-6), self.t.stiffness_lo,
-                       self.t.stiffness_hi)
+        return np.minimum(np.maximum(1.0 / np.maximum(self.theta, 1e-6), self.t.stiffness_lo),
+                          self.t.stiffness_hi)  # = np.clip, at a fifth of its call cost
 
     @property
     def front(self) -> float:
@@ -130,9 +131,9 @@ class CorneringStiffnessRls:
         P = 0.5 * (P + P.T)
         # Anti-windup: along directions the data do not excite, forgetting would grow P
         # without bound; cap it at the prior.
-        tr = np.trace(P)
-        if tr > np.trace(self.P0):
-            P *= np.trace(self.P0) / tr
+        tr = P[0, 0] + P[1, 1]  # = np.trace(P), without its call overhead
+        if tr > self._trace0:
+            P *= self._trace0 / tr
         self.P = P
         self.updates += 1
         return True

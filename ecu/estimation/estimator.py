@@ -36,6 +36,7 @@ Array = NDArray[np.float64]
 N_MEAS = 7  # ax, ay, γ, R·ω ×4
 # Plain ints for the hot path (IntEnum attribute access costs a few µs per step).
 _VX, _VY, _YAW = int(S.VX), int(S.VY), int(S.YAW_RATE)
+_WHEEL_DIAG = (np.arange(3, N_MEAS), np.arange(3, N_MEAS))
 _MAX_DT_FACTOR = 5.0  # a gap longer than 5 periods is integrated as 5 periods (and counted)
 
 
@@ -216,7 +217,7 @@ class Estimator:
         s_lin = inputs.speed_gain - 1.0
         r_wheel = self._r_wheel0 + (u.wheel_slip_noise_gain * s_lin * vref) ** 2
         R = self._R
-        R[3:, 3:] = np.diag(r_wheel)
+        R[_WHEEL_DIAG] = r_wheel  # the wheel block of the diagonal R (np.diag is slow)
         z_filled = np.where(mask, z, 0.0)
         gate = np.where(self._reject_run >= u.gate_recovery_steps, np.inf, u.innovation_gate)
         res = ukf.update_points(chi, Z, z_filled, R, mask=mask, gate=gate)
@@ -228,8 +229,7 @@ class Estimator:
             self._ax_ay[k] = z[k] if res.used[k] else pred[k]
 
         x = ukf.x
-        tan_a, v_w = self.model.wheel_kinematics(x[None, :], inputs)
-        slip = self.model.slip_ratio(v_w, inputs)[0]
+        tan_a, slip = self.model.wheel_slips(x, inputs)
         usable = (np.isfinite(omega) & (fz > 0.0)
                   & (abs(x[_VX]) >= self.p.friction.speed_min))
         pair = None
@@ -240,8 +240,8 @@ class Estimator:
                             d_alpha=self._delta - v.wheelbase * float(z[2]) / abs(x[_VX]),
                             fz_front=fz_f, fz_rear=fz_r)
         fe = self.friction.step(
-            FrictionInputs(slip=slip, tan_alpha=tan_a[0], fx=fx, fy=x[FY],
-                           fy_std=np.sqrt(np.diag(ukf.P)[FY]), fz=fz, valid=usable),
+            FrictionInputs(slip=slip, tan_alpha=tan_a, fx=fx, fy=x[FY],
+                           fy_std=np.sqrt(ukf.P.diagonal()[FY]), fz=fz, valid=usable),
             now_ns, dt, pair)
         if res.used[1] and res.used[2]:
             self.cornering.step(CorneringInputs(ay=float(z[1]), yaw_rate=float(z[2]),
@@ -258,7 +258,7 @@ class Estimator:
             vy_std=float(math.sqrt(ukf.P[_VY, _VY])),
             mu_wheel=fe.mu[WHEELS], mu_side=fe.mu[SIDES], mu_axle=fe.mu[AXLES],
             excitation=fe.excitation, mu_source=fe.source,
-            cornering_stiffness=np.array([self.cornering.front, self.cornering.rear]),
+            cornering_stiffness=self.cornering.c_nom * self.cornering.scale,  # = (front, rear)
             nis=res.nis, nis_dim=int(np.count_nonzero(res.used)),
             rejected=self._counters(),
         )

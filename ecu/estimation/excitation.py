@@ -24,12 +24,17 @@ class Excitation(IntEnum):
     LARGE = 2
 
 
+# Plain ints for numpy calls: an IntEnum argument costs numpy ~7x more (measured ~55 µs
+# instead of ~8 µs for two nested np.where on the shared box).
+_NONE, _SMALL, _LARGE = int(Excitation.NONE), int(Excitation.SMALL), int(Excitation.LARGE)
+
+
 def raw_class(kappa: Array, rho: Array, tun: FrictionTuning, margin: float) -> NDArray[np.int_]:
     """Class per wheel with the boundaries moved by `margin` (fraction, ±)."""
     lo = 1.0 + margin
     none = (kappa < tun.slip_none * lo) | (rho < tun.force_none * lo)
     large = (kappa >= tun.slip_large * lo) | (rho >= tun.force_large * lo)
-    return np.where(large, Excitation.LARGE, np.where(none, Excitation.NONE, Excitation.SMALL))
+    return np.where(large, _LARGE, np.where(none, _NONE, _SMALL))
 
 
 class ExcitationClassifier:
@@ -48,7 +53,7 @@ class ExcitationClassifier:
         # A wheel moves up only if even the raised boundary is cleared, down only if even the
         # lowered one is; otherwise it stays.
         target = np.where(up > self.state, up, np.where(down < self.state, down, self.state))
-        target[~(np.isfinite(kappa) & np.isfinite(rho))] = Excitation.NONE
+        target[~(np.isfinite(kappa) & np.isfinite(rho))] = _NONE
         changed = target != self._candidate
         self._candidate = np.where(changed, target, self._candidate)
         self._since_ns = np.where(changed, now_ns, self._since_ns)

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ecu.estimation.bayes import BayesMu, gaussian_loglik
-from ecu.estimation.excitation import Excitation, ExcitationClassifier
+from ecu.estimation.excitation import _LARGE, _NONE, _SMALL, ExcitationClassifier
 from ecu.estimation.friction_data import FrictionModel
 from ecu.estimation.grnn import features
 from ecu.estimation.params import FrictionTuning
@@ -46,6 +46,9 @@ class Source(IntEnum):
     HOLD = 0
     GRNN = 1
     BAYES = 2
+
+
+_HOLD, _GRNN, _BAYES = int(Source.HOLD), int(Source.GRNN), int(Source.BAYES)  # for numpy
 
 
 @dataclass(frozen=True)
@@ -110,13 +113,12 @@ class FrictionEstimator:
             slip, tan_a = np.where(finite, slip, 0.0), np.where(finite, tan_a, 0.0)
             fxn, fyn = np.where(finite, fxn, 0.0), np.where(finite, fyn, 0.0)
         wheel_cls = self.classifier.step(kappa, rho, now_ns)
-        wheel_cls[~finite] = Excitation.NONE
-        large = (wheel_cls == Excitation.LARGE).astype(float)
-        small = (wheel_cls == Excitation.SMALL).astype(float)
+        wheel_cls[~finite] = _NONE
+        large = (wheel_cls == _LARGE).astype(float)
+        small = (wheel_cls == _SMALL).astype(float)
         n_large = MEMBERSHIP @ large
         n_small = MEMBERSHIP @ small
-        group_cls = np.where(n_large > 0, Excitation.LARGE,
-                             np.where(n_small > 0, Excitation.SMALL, Excitation.NONE))
+        group_cls = np.where(n_large > 0, _LARGE, np.where(n_small > 0, _SMALL, _NONE))
         fxa, fya = np.abs(fxn), np.abs(fyn)
 
         target = self.mu.copy()
@@ -141,11 +143,14 @@ class FrictionEstimator:
             target = np.where(use_bayes, self.bayes.mmse(), target)
 
         use_grnn = (~use_bayes) & (n_small > 0)
-        entering = use_grnn & (self.source != Source.GRNN)
+        entering = use_grnn & (self.source != _GRNN)
         # A GRNN episode starts from the current output so the switch is bumpless.
         self.grnn_state = np.where(entering, self.mu, self.grnn_state)
         if use_grnn.any():
-            g_wheel = self.model.grnn.predict(features(slip, tan_a, fxa, fya))
+            sel = small > 0.0  # only these rows enter g_group (the others are × 0)
+            g_wheel = np.zeros(small.shape[0])
+            g_wheel[sel] = self.model.grnn.predict(features(slip[sel], tan_a[sel], fxa[sel],
+                                                            fya[sel]))
             g_group = ((MEMBERSHIP * small) @ g_wheel) / np.maximum(n_small, 1.0)
             a = _lowpass_gain(dt, self.t.grnn_time_constant)
             self.grnn_state = np.where(use_grnn,
@@ -153,8 +158,7 @@ class FrictionEstimator:
                                        self.grnn_state)
             target = np.where(use_grnn, self.grnn_state, target)
 
-        self.source = np.where(use_bayes, Source.BAYES,
-                               np.where(use_grnn, Source.GRNN, Source.HOLD))
+        self.source = np.where(use_bayes, _BAYES, np.where(use_grnn, _GRNN, _HOLD))
         a = _lowpass_gain(dt, self.t.output_time_constant)
         lim = self.t.output_rate_limit * dt
         step = np.minimum(np.maximum(a * (target - self.mu), -lim), lim)

@@ -79,7 +79,7 @@ class Grnn:
         return np.asarray((np.asarray(X, dtype=float) - self.lo) / self._span, dtype=float)
 
     def _weights(self, X: Array, sigma: float | None) -> Array:
-        Xn = np.clip(self.normalise(np.atleast_2d(X)), 0.0, 1.0)
+        Xn = np.minimum(np.maximum(self.normalise(np.atleast_2d(X)), 0.0), 1.0)  # = clip
         return _kernel_weights(self._centres_t.T, Xn, self.sigma if sigma is None else sigma,
                                self._c_sq)
 

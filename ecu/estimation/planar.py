@@ -173,6 +173,29 @@ class PlanarModel:
         v_w = u * inp.cos_d + w * inp.sin_d
         return tan_a, v_w
 
+    def wheel_slips(self, x: Array, inp: ModelInputs) -> tuple[Array, Array]:
+        """tan(slip angle) and slip ratio (4,) at one state x (7,): `wheel_kinematics` and
+        `slip_ratio` on Python floats (the same IEEE operations in the same order, so the
+        same numbers, at a fraction of the cost of ~20 numpy calls on (1, 4) arrays)."""
+        vx, vy, r = float(x[0]), float(x[1]), float(x[2])
+        v_min = self.v_min
+        tan_a, slip = [], []
+        try:
+            for xp, yp, cd, sd, td, rw, den, known, fallback in zip(
+                    self.x_list, self.y_list, inp.cos_d.tolist(), inp.sin_d.tolist(),
+                    inp.tan_d.tolist(), inp.rw.tolist(), inp.rw_den.tolist(),
+                    inp.known.tolist(), inp.slip_fallback.tolist(), strict=True):
+                u = vx - yp * r
+                w = vy + xp * r
+                ug = max(u, v_min)  # NaN stays NaN, as with np.maximum
+                tan_a.append((ug * td - w) / (ug + w * td))
+                v_w = u * cd + w * sd
+                slip.append((rw - v_w) / max(abs(v_w), den) if known else fallback)
+        except ZeroDivisionError:  # numpy's inf/NaN semantics for a zero denominator
+            t, v = self.wheel_kinematics(x[None, :], inp)
+            return t[0], self.slip_ratio(v, inp)[0]
+        return np.array(tan_a), np.array(slip)
+
     def slip_ratio(self, v_w: Array, inp: ModelInputs) -> Array:
         """Slip ratio from wheel speeds; where a wheel speed is unknown, the linear slip
         that its longitudinal force needs (Fx / Cx)."""

@@ -197,7 +197,7 @@ class UnscentedKalmanFilter:
         gates = np.asarray(gate, dtype=float)
         if gates.ndim and idx is not None:
             gates = gates[idx]
-        bad = np.abs(nu) > gates * np.sqrt(np.diag(S))
+        bad = np.abs(nu) > gates * np.sqrt(S.diagonal())
         if bad.any():
             used[np.flatnonzero(used)[bad]] = False
             idx = np.flatnonzero(used)
