@@ -78,11 +78,20 @@ class HypothesisCurves:
             object.__setattr__(self, "_stack_cache", cached)
         return np.asarray(cached)
 
+    @property
+    def _load_index(self) -> Array:
+        """0, 1, ..., n_load - 1 as floats (cached): np.interp's fp for a fractional index."""
+        cached = self.__dict__.get("_load_index_cache")
+        if cached is None:
+            cached = np.arange(self.loads.size, dtype=float)
+            object.__setattr__(self, "_load_index_cache", cached)
+        return np.asarray(cached)
+
     def predict(self, slip: Array, tan_alpha: Array, fz: Array) -> tuple[Array, Array]:
         """Normalised |Fx|/Fz and |Fy|/Fz per hypothesis: shapes (k, n_mu) for k wheels."""
         s = np.abs(np.asarray(slip, dtype=float))[:, None]
         t = np.abs(np.asarray(tan_alpha, dtype=float))[:, None]
-        w = np.interp(fz, self.loads, np.arange(self.loads.size))  # fractional load index
+        w = np.interp(fz, self.loads, self._load_index)  # fractional load index
         i0 = np.minimum(w.astype(int), self.loads.size - 1)
         i1 = np.minimum(i0 + 1, self.loads.size - 1)
         fr = (w - i0)[:, None, None]
@@ -104,17 +113,17 @@ class HypothesisCurves:
         without β. For hypothesis μ_j the rear curve is inverted to α_r, the front force is
         predicted at α_r + d_alpha and compared with y_front. A rear force beyond the
         hypothesis' peak is penalised by its excess."""
-        def params(fz: float) -> tuple[Array, Array, Array]:
-            w = float(np.interp(fz, self.loads, np.arange(self.loads.size)))
-            i0 = min(int(w), self.loads.size - 1)
-            i1 = min(i0 + 1, self.loads.size - 1)
-            fr = w - i0
-            return tuple(a[:, i0] * (1.0 - fr) + a[:, i1] * fr  # type: ignore[return-value]
-                         for a in (self.by, self.cy, self.dy))
-
-        bf, cf, df = params(fz_front)
-        br, cr, dr = params(fz_rear)
-        ratio = np.clip(y_rear / dr, -1.0, 1.0)
+        # Both axles' (B, C, D) interpolated in load in one go: (3, n_mu, 2), front then rear.
+        n = self.loads.size
+        w = np.interp((fz_front, fz_rear), self.loads, self._load_index)
+        i0 = np.minimum(w.astype(int), n - 1)
+        i1 = np.minimum(i0 + 1, n - 1)
+        fr = w - i0
+        lat = self._stack[3:]  # by, cy, dy
+        p = lat[:, :, i0] * (1.0 - fr) + lat[:, :, i1] * fr
+        bf, cf, df = p[0, :, 0], p[1, :, 0], p[2, :, 0]
+        br, cr, dr = p[0, :, 1], p[1, :, 1], p[2, :, 1]
+        ratio = np.minimum(np.maximum(y_rear / dr, -1.0), 1.0)  # = np.clip, cheaper
         excess = np.maximum(np.abs(y_rear) - dr, 0.0)
         # Pre-peak branch of y = D sin(C atan(B x)): x = tan(asin(y/D)/C)/B.
         x_r = np.tan(np.arcsin(ratio) / cr) / br
