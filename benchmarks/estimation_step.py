@@ -1,6 +1,6 @@
 """Cost of the ECU's 10 ms step: (a) the estimator alone, (b) the whole controller step.
 
-    python benchmarks/estimation_step.py [--mu 1.0 0.5] [--passes 3]
+    python benchmarks/estimation_step.py [--mu 1.0 0.5] [--passes 3] [--calls DIR]
     python benchmarks/estimation_step.py --accuracy [model.npz]   # synthetic accuracy table
 
 Inputs are what the ECU really feeds these functions: one lockstep closed loop per μ
@@ -13,6 +13,11 @@ release_ns)`). Both sequences are then replayed `--passes` times into fresh inst
 p99 / max over all steps of all passes (the first 5 steps of each pass — UKF start — are
 left out). Also printed: the same calls timed inside the closed loop itself (plant in the
 same process, so caches are shared as in lockstep).
+
+`--calls DIR` stores the recorded calls as DIR/calls_mu<MU>.pickle on the first run and
+replays them on later runs without a closed loop: run it once, then alternate between two
+source trees (`PYTHONPATH=/path/to/other/tree python benchmarks/estimation_step.py --calls
+DIR`) for a before/after comparison on identical inputs. The in-loop lines need a capture.
 
 On a shared machine wall-time percentiles include preemption by other processes; the
 thread CPU time does not (but still sees cache and SMT interference). Quote both, with the
@@ -27,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import pickle
 import platform
 import sys
 import tempfile
@@ -160,6 +166,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mu", type=float, nargs="+", default=[1.0, 0.5])
     ap.add_argument("--passes", type=int, default=3)
+    ap.add_argument("--calls", type=Path, default=None, metavar="DIR",
+                    help="store (first run) or reuse the recorded calls in DIR")
     ap.add_argument("--accuracy", nargs="?", const="", default=None, metavar="MODEL",
                     help="print the synthetic accuracy table instead (optional model .npz)")
     args = ap.parse_args()
@@ -170,7 +178,17 @@ def main() -> int:
     params = load_estimation_params()
     model = load_friction_model(FRICTION_MODEL_FILE)
     for mu in args.mu:
-        est_calls, ctl_calls, in_loop = capture(mu)
+        stored = args.calls / f"calls_mu{mu:g}.pickle" if args.calls else None
+        if stored is not None and stored.exists():
+            with stored.open("rb") as f:
+                est_calls, ctl_calls = pickle.load(f)  # only files this script wrote
+            in_loop = None
+        else:
+            est_calls, ctl_calls, in_loop = capture(mu)
+            if stored is not None:
+                stored.parent.mkdir(parents=True, exist_ok=True)
+                with stored.open("wb") as f:
+                    pickle.dump((est_calls, ctl_calls), f)
         print(f"DLC 80 km/h, mu {mu:g}, --dyc immc --allocation kkt: {len(est_calls)} "
               f"estimator / {len(ctl_calls)} controller calls, {args.passes} replay passes, "
               f"{model.grnn.centres.shape[0]} GRNN centres")
@@ -180,8 +198,9 @@ def main() -> int:
         print(line("(a) Estimator.step, thread CPU", ec))
         print(line("(b) controller step, wall", cw))
         print(line("(b) controller step, thread CPU", cc))
-        print(line("(a) in the closed loop, wall", in_loop["estimator"][WARMUP:]))
-        print(line("(b) in the closed loop, wall", in_loop["controller"][WARMUP:]))
+        if in_loop is not None:
+            print(line("(a) in the closed loop, wall", in_loop["estimator"][WARMUP:]))
+            print(line("(b) in the closed loop, wall", in_loop["controller"][WARMUP:]))
     print(machine())
     return 0
 
