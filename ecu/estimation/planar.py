@@ -38,7 +38,11 @@ _MAX_SLIP = 0.99  # Dugoff's (1 - |s|) vanishes at |s| = 1
 
 class ModelInputs:
     """Exogenous inputs of one step (FL, FR, RL, RR order for arrays of four) and the
-    state-independent quantities derived from them."""
+    state-independent quantities derived from them.
+
+    Built once per step from arrays of four: the derived quantities are computed on Python
+    floats (a numpy call on a 4-vector costs ~0.5-1 µs, the float arithmetic a few tens of
+    ns) and packed into one array each for the (2n+1)-point broadcasts of f and h."""
 
     def __init__(self, model: PlanarModel, delta: float, fx: Array, fz: Array, mu: Array,
                  wheel_speed: Array, c_alpha: Array, c_x: Array,
@@ -56,22 +60,40 @@ class ModelInputs:
         self.cos_d = np.array([cd, cd, cr, cr])
         self.sin_d = np.array([sd, sd, sr, sr])
         self.tan_d = np.array([td, td, tr, tr])
-        fxc, fxs = fx * self.cos_d, fx * self.sin_d
+        f0, f1, f2, f3 = fx.tolist()
+        xf, _, xr, _ = model.x_list
+        yl, yr, yl2, yr2 = model.y_list
         # Body-frame sums are affine in the lateral-force states:
-        # [ΣX, ΣY, Mz] = const + Fy @ G, with Mz = Σ (x_i Y_i − y_i X_i).
-        self.force_const = np.array([fxc.sum(), fxs.sum(),
-                                     fxs @ model.x_pos - fxc @ model.y_pos])
-        self.force_gain = np.stack([-self.sin_d, self.cos_d,
-                                    self.cos_d * model.x_pos + self.sin_d * model.y_pos], axis=1)
-        self.rw = model.R * wheel_speed
+        # [ΣX, ΣY, Mz] = const + Fy @ G, with Mz = Σ (x_i Y_i − y_i X_i). The rear wheels
+        # are steered by roll steer only (delta_rear).
+        fxc0, fxc1, fxs0, fxs1 = f0 * cd, f1 * cd, f0 * sd, f1 * sd
+        fxc2, fxc3, fxs2, fxs3 = f2 * cr, f3 * cr, f2 * sr, f3 * sr
+        self.force_const = np.array([
+            fxc0 + fxc1 + fxc2 + fxc3,
+            fxs0 + fxs1 + fxs2 + fxs3,
+            (fxs0 + fxs1) * xf + (fxs2 + fxs3) * xr
+            - (fxc0 * yl + fxc1 * yr + fxc2 * yl2 + fxc3 * yr2)])
+        self.force_gain = np.array([[-sd, cd, cd * xf + sd * yl],
+                                    [-sd, cd, cd * xf + sd * yr],
+                                    [-sr, cr, cr * xr + sr * yl2],
+                                    [-sr, cr, cr * xr + sr * yr2]])
+        rw = model.R * wheel_speed
+        self.rw = rw
         self.known = np.isfinite(wheel_speed)
         self.all_known = bool(self.known.all())
-        self.rw_den = np.maximum(np.abs(self.rw), model.v_min)
-        self.slip_fallback = np.clip(fx / np.maximum(c_x, 1.0), -0.1, 0.1)
-        s_lin = np.clip(fx / np.maximum(c_x, 1.0), -0.05, 0.05)
-        # Inverse of the slip definition: driving Rω = v/(1-s), braking Rω = v(1+s).
-        self.speed_gain = np.where(s_lin >= 0.0, 1.0 / (1.0 - s_lin), 1.0 + s_lin)
-        self.mu_fz_half = 0.5 * mu * np.maximum(fz, 0.0)
+        v_min = model.v_min
+        self.rw_den = np.array([max(abs(v), v_min) for v in rw.tolist()])
+        fallback, gain = [], []
+        for f, c in zip((f0, f1, f2, f3), c_x.tolist(), strict=True):
+            q = f / max(c, 1.0)
+            fallback.append(min(max(q, -0.1), 0.1))
+            s_lin = min(max(q, -0.05), 0.05)
+            # Inverse of the slip definition: driving Rω = v/(1-s), braking Rω = v(1+s).
+            gain.append(1.0 / (1.0 - s_lin) if s_lin >= 0.0 else 1.0 + s_lin)
+        self.slip_fallback = np.array(fallback)
+        self.speed_gain = np.array(gain)
+        self.mu_fz_half = np.array([0.5 * m * max(z, 0.0)
+                                    for m, z in zip(mu.tolist(), fz.tolist(), strict=True)])
 
 
 class PlanarModel:
@@ -87,6 +109,13 @@ class PlanarModel:
                                -v.cg_to_rear_axle, -v.cg_to_rear_axle])
         self.y_pos = np.array([v.track_front, -v.track_front,
                                v.track_rear, -v.track_rear]) / 2.0
+        self.x_list: list[float] = self.x_pos.tolist()
+        self.y_list: list[float] = self.y_pos.tolist()
+        # Load-transfer factors of vertical_loads (same expressions, evaluated once).
+        L = v.wheelbase
+        self._lon_k = v.cg_height / (2.0 * L)
+        self._lat_f_k = v.cg_height * v.cg_to_rear_axle / (v.track_front * L)
+        self._lat_r_k = v.cg_height * v.cg_to_front_axle / (v.track_rear * L)
         self.aero = 0.5 * v.air_density * v.drag_coefficient * v.frontal_area
         self.v_min = params.ukf.min_speed
         self.sigma_rel = params.ukf.relaxation_length
@@ -101,6 +130,9 @@ class PlanarModel:
         k = params.cornering_load_shape * params.nominal_load
         self._shape_k = k
         self._shape_static = np.sin(2.0 * np.arctan(self.fz_static / k))
+        self._fz_static_list: list[float] = self.fz_static.tolist()
+        # c_alpha_static / shape_static per wheel, the load-independent factor.
+        self._c_alpha_k: list[float] = (self.c_alpha_static / self._shape_static).tolist()
 
     def inputs(self, delta: float, fx: Array, fz: Array, mu: Array, wheel_speed: Array,
                c_alpha: Array, c_x: Array, delta_rear: float = 0.0) -> ModelInputs:
@@ -109,20 +141,22 @@ class PlanarModel:
     # -- loads and stiffnesses -------------------------------------------------------------
     def vertical_loads(self, ax: float, ay: float) -> Array:
         """Quasi-static loads (algorithms.md §1) from measured specific forces; ≥ 0."""
-        v = self.p.vehicle
-        L = v.wheelbase
-        lon = self.m * ax * v.cg_height / (2.0 * L)
-        lat_f = self.m * ay * v.cg_height * v.cg_to_rear_axle / (v.track_front * L)
-        lat_r = self.m * ay * v.cg_height * v.cg_to_front_axle / (v.track_rear * L)
-        fz = self.fz_static + np.array([-lon - lat_f, -lon + lat_f, lon - lat_r, lon + lat_r])
-        return np.maximum(fz, 0.0)
+        lon = self.m * ax * self._lon_k
+        lat_f = self.m * ay * self._lat_f_k
+        lat_r = self.m * ay * self._lat_r_k
+        s0, s1, s2, s3 = self._fz_static_list
+        # max(x, 0.0) keeps a NaN (as np.maximum does): 0.0 > NaN is False.
+        return np.array([max(s0 + (-lon - lat_f), 0.0), max(s1 + (-lon + lat_f), 0.0),
+                         max(s2 + (lon - lat_r), 0.0), max(s3 + (lon + lat_r), 0.0)])
 
     def cornering_stiffness(self, fz: Array, axle_scale: Array) -> Array:
         """Per-wheel cornering stiffness [N/rad]: reference value at static load, PAC2002
         load shape sin(2 atan(Fz/(PKY2 Fz0))), times the estimated axle scale (front, rear)."""
-        shape = np.sin(2.0 * np.arctan(fz / self._shape_k)) / self._shape_static
-        scale = np.array([axle_scale[0], axle_scale[0], axle_scale[1], axle_scale[1]])
-        return np.asarray(self.c_alpha_static * shape * scale, dtype=float)
+        k = self._shape_k
+        sf, sr = float(axle_scale[0]), float(axle_scale[1])
+        c = self._c_alpha_k
+        return np.array([c[i] * math.sin(2.0 * math.atan(z / k)) * (sf if i < 2 else sr)
+                         for i, z in enumerate(fz.tolist())])
 
     def slip_stiffness(self, fz: Array) -> Array:
         return np.asarray(self.p.longitudinal_slip_stiffness * fz, dtype=float)
@@ -143,6 +177,29 @@ class PlanarModel:
         tan_a = (ug * inp.tan_d - w) / (ug + w * inp.tan_d)
         v_w = u * inp.cos_d + w * inp.sin_d
         return tan_a, v_w
+
+    def wheel_slips(self, x: Array, inp: ModelInputs) -> tuple[Array, Array]:
+        """tan(slip angle) and slip ratio (4,) at one state x (7,): `wheel_kinematics` and
+        `slip_ratio` on Python floats (the same IEEE operations in the same order, so the
+        same numbers, at a fraction of the cost of ~20 numpy calls on (1, 4) arrays)."""
+        vx, vy, r = float(x[0]), float(x[1]), float(x[2])
+        v_min = self.v_min
+        tan_a, slip = [], []
+        try:
+            for xp, yp, cd, sd, td, rw, den, known, fallback in zip(
+                    self.x_list, self.y_list, inp.cos_d.tolist(), inp.sin_d.tolist(),
+                    inp.tan_d.tolist(), inp.rw.tolist(), inp.rw_den.tolist(),
+                    inp.known.tolist(), inp.slip_fallback.tolist(), strict=True):
+                u = vx - yp * r
+                w = vy + xp * r
+                ug = max(u, v_min)  # NaN stays NaN, as with np.maximum
+                tan_a.append((ug * td - w) / (ug + w * td))
+                v_w = u * cd + w * sd
+                slip.append((rw - v_w) / max(abs(v_w), den) if known else fallback)
+        except ZeroDivisionError:  # numpy's inf/NaN semantics for a zero denominator
+            t, v = self.wheel_kinematics(x[None, :], inp)
+            return t[0], self.slip_ratio(v, inp)[0]
+        return np.array(tan_a), np.array(slip)
 
     def slip_ratio(self, v_w: Array, inp: ModelInputs) -> Array:
         """Slip ratio from wheel speeds; where a wheel speed is unknown, the linear slip
