@@ -13,6 +13,7 @@ itself (see `plant.runner`), so a stretch ends once the host lets it run.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -66,12 +67,22 @@ def run_realtime(runner: PlantRunner, clock: WallClock, duration_s: float, *,
                  extra_tasks: Sequence[Task] = (), realtime: bool = True,
                  progress: Callable[[float], object] | None = None) -> dict[str, Any]:
     """Run the plant for `duration_s` of scenario time; return a summary dict. Ctrl-C
-    (KeyboardInterrupt) ends the run early; the summary says so (`completed`)."""
+    (KeyboardInterrupt) ends the run early; the summary says so (`completed`).
+
+    Scenario time 0 is the plant's first step. The summary's `start_unix_s` is that instant
+    on the `time.time()` clock that stamps CAN frames (embedded bus, SocketCAN), so another
+    process can put the bus log on the truth's time base: scenario t = (stamp −
+    start_unix_s) / time_scale. `duration_s` is the scenario time the physics covered
+    (truth rows × 1 ms)."""
     monitor = BacklogMonitor()
+    first: list[float] = []   # start_unix_s once the first step ran
 
     def plant_task(release_ns: int) -> None:
         if runner.counters.steps:
             monitor.observe(clock.now_ns(), runner.physics_ns)
+        else:
+            # Wall time of the release (not of this call): the scenario's t = 0.
+            first.append(time.time() - (clock.now_ns() - release_ns) * clock.time_scale * 1e-9)
         runner.step(release_ns)
 
     tasks = [Task("plant_1ms", STEP_NS, plant_task), *extra_tasks]
@@ -85,27 +96,40 @@ def run_realtime(runner: PlantRunner, clock: WallClock, duration_s: float, *,
 
         tasks.append(Task("progress", 1_000_000_000, progress_task))
     sched = CyclicScheduler(tasks)
-    start = clock.now_ns()
-    sched.start(start)
-    until = start + round(duration_s * 1e9)
     completed = False
     rt_report: dict[str, Any] = {}
+    start = clock.now_ns()
     try:
+        # The schedule is anchored only after the real-time setup: mlockall of a large
+        # process can take 100+ ms, and a schedule started before it would begin with those
+        # releases already missed (the plant then starts late while the run still ends at
+        # start + duration: fewer truth rows than the duration, and a scenario clock that
+        # the wall clock does not match).
         if realtime:
             with realtime_session() as report:
                 rt_report = report.as_dict()
-                sched.run(clock, until, idle_hook=IdleGcCollector())
+                start = clock.now_ns()
+                sched.start(start)
+                sched.run(clock, start + round(duration_s * 1e9), idle_hook=IdleGcCollector())
         else:
-            sched.run(clock, until)
+            start = clock.now_ns()
+            sched.start(start)
+            sched.run(clock, start + round(duration_s * 1e9))
         completed = True
     except KeyboardInterrupt:
         pass
     monitor.finish(clock.now_ns())
+    timing = sched.stats() if sched.started else {}
+    for name in timing:
+        timing[name].update(sched.histograms_us(name))
+    covered = runner.scenario_time_s(runner.physics_ns) if runner.counters.steps else 0.0
     return {
         "completed": completed,
-        "duration_s": (clock.now_ns() - start) * 1e-9,
+        "duration_s": covered,
+        "start_unix_s": first[0] if first else None,
+        "wall_duration_s": (clock.now_ns() - start) * 1e-9,
         "time_scale": clock.time_scale,
-        "timing": sched.stats(),
+        "timing": timing,
         "lateness": clock.lateness_stats(),
         "realtime": rt_report,
         "keeping_up": monitor.as_dict(),

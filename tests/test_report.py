@@ -6,6 +6,7 @@ from __future__ import annotations
 import base64
 import contextlib
 import json
+import math
 import os
 import select
 import shutil
@@ -15,12 +16,14 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib.image
+import numpy as np
 import pytest
 from test_tools_synthetic import shared_run
 
+from dbc.runtime.stats import DurationStats
 from tools.cli import main
 from tools.commands.compare import comparison_table, difference
-from tools.report import PLOTS, Report, load_run, make_report
+from tools.report import PLOTS, Report, _hist_percentile, load_run, make_report
 from tools.rundir import read_csv, read_summary
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -66,17 +69,55 @@ def test_absent_data_is_listed_not_faked(tmp_path: Path) -> None:
     (d / "plots" / "timing.png").write_bytes(b"stale")
     report = make_report(d)
     missing = {p.name: p.note for p in report.plots if p.file is None}
-    assert set(missing) == {"yaw_rate", "estimates", "friction", "timing"}
+    assert set(missing) == {"yaw_rate", "estimates", "friction", "timing", "jitter"}
     assert missing["yaw_rate"] == "no ecu.csv"
-    assert "percentiles only" in missing["timing"]
+    assert "percentiles only" in missing["timing"] and "jitter_hist_us" in missing["jitter"]
     assert not (d / "plots" / "timing.png").exists()  # a stale plot is removed, not shown
     drawn = {p.name: p.note for p in report.plots if p.file is not None}
     assert drawn["path"].startswith("target not available: no target_path.csv")
     assert drawn["sideslip"].endswith("no ECU estimate recorded")
     page = (d / "report.html").read_text()
-    assert page.count("<img ") == len(PLOTS) - 4
-    for title in ("Yaw rate vs reference", "Estimates vs truth", "Task timing histograms"):
+    assert page.count("<img ") == len(PLOTS) - 5
+    for title in ("Yaw rate vs reference", "Estimates vs truth",
+                  "Task execution-time histograms", "Task start-jitter histograms"):
         assert f"<li>{title}: " in page
+
+
+def test_timing_histograms_from_lifetime_histograms(tmp_path: Path) -> None:
+    """Real-time runs carry the schedulers' lifetime histograms (no timing.csv): the two
+    plots draw one panel per task, and the p99 marked equals numpy's nearest-rank p99 of
+    the samples to within one bin (4 bins per octave: 19 %)."""
+    d = tmp_path / "run"
+    shutil.copytree(shared_run(), d)
+    (d / "timing.csv").unlink()
+    rng = np.random.default_rng(8)
+    s = json.loads((d / "summary.json").read_text())
+    p99: dict[str, float] = {}
+    for task, median_us in (("ecu_1ms", 200.0), ("ecu_10ms", 900.0), ("plant_1ms", 450.0)):
+        samples = {"exec": rng.lognormal(math.log(median_us * 1e3), 0.4, 5000).astype(int),
+                   "jitter": rng.exponential(30e3, 5000).astype(int)}
+        for what, values in samples.items():
+            stats = DurationStats()
+            for v in values:
+                stats.record(int(v))
+            h = stats.histogram_us()
+            # oracle: right-closed bins (lo, hi] by sorting, the first bin from -inf
+            cum = np.searchsorted(np.sort(values), np.asarray(h["edges_us"]) * 1e3, "right")
+            cum[0] = 0
+            assert np.diff(cum).tolist() == h["counts"] and sum(h["counts"]) == 5000
+            s["timing"][task][f"{what}_hist_us"] = h
+        p99[task] = float(np.sort(samples["exec"])[math.ceil(0.99 * 5000) - 1] / 1e3)
+    (d / "summary.json").write_text(json.dumps(s))
+    report = make_report(d)
+    notes = {p.name: p.note for p in report.plots if p.file is not None}
+    assert "lifetime histograms in summary.json" in notes["timing"]
+    assert "lifetime histograms in summary.json" in notes["jitter"]
+    img = matplotlib.image.imread(d / "plots" / "jitter.png")
+    assert img.shape == (640, 800, 4) and img[..., :3].std() > 0.05
+    for task, ref in p99.items():
+        h = s["timing"][task]["exec_hist_us"]
+        marked = _hist_percentile(np.asarray(h["edges_us"]), np.asarray(h["counts"]), 0.99)
+        assert ref <= marked <= ref * 2 ** 0.25, (task, ref, marked)
 
 
 def test_large_tables_are_read_with_a_stride(tmp_path: Path) -> None:
@@ -223,6 +264,8 @@ def test_report_page_shows_all_plots_in_headless_chromium(report_run: tuple[Path
     finally:
         browser.close()
     assert len(images) == len(PLOTS)
+    # the per-task timing histograms (execution time, start jitter) are among them
+    assert {"plots/timing.png", "plots/jitter.png"} <= {src for src, *_ in images}
     for src, complete, width, height in images:
         assert complete and width == 800 and height in (480, 640), (src, width, height)
     png = base64.b64decode(shot["data"])

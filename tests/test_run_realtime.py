@@ -57,13 +57,33 @@ def wait_for_plant(out: Path, proc: subprocess.Popen[str], timeout_s: float = 60
     pytest.fail("plant did not start stepping")
 
 
+def best_lag_s(t_ref: np.ndarray, ref: np.ndarray, t_sig: np.ndarray, sig: np.ndarray,
+               max_lag_s: float = 0.3) -> float:
+    """Lag (s, > 0: `sig` later) maximising the cross-correlation of the two series on a
+    common 1 ms grid over their common span, searched within ±max_lag_s."""
+    grid = np.arange(max(t_ref[0], t_sig[0]), min(t_ref[-1], t_sig[-1]), 1e-3)
+    a = np.interp(grid, t_ref, ref)
+    b = np.interp(grid, t_sig, sig)
+    assert a.std() > 0.02, "no yaw motion to correlate"
+    a, b = a - a.mean(), b - b.mean()
+    n = round(max_lag_s * 1e3)
+    lags = np.arange(-n, n + 1)
+    corr = [float(np.dot(a[max(0, -k):len(a) - max(0, k)], b[max(0, k):len(b) - max(0, -k)]))
+            for k in lags]
+    return float(lags[int(np.argmax(corr))]) * 1e-3
+
+
 def test_closed_loop_dlc_two_processes_valid_run_directory(tmp_path: Path) -> None:
     bus = f"rtdlc{os.getpid()}"
     out = tmp_path / "run"
-    proc = start_run(bus, out, 3.0)
+    proc = start_run(bus, out, 4.0)   # 4 s: the car is in the first lane change (yaw)
     stdout, _ = proc.communicate(timeout=180)
     assert proc.returncode == 0, stdout
     assert validate_run_dir(out) == [], stdout
+    # progress every 2 s: scenario time, real-time factor, ECU overruns
+    progress = [ln for ln in stdout.splitlines() if ln.startswith("run: t=")]
+    assert progress and all("real-time factor" in ln and "ecu overruns" in ln
+                            for ln in progress), stdout
     s = json.loads((out / "summary.json").read_text())
     assert s["complete"] and s["mode"] == "realtime"
     assert s["exit_codes"]["plant"] == 0
@@ -84,8 +104,8 @@ def test_closed_loop_dlc_two_processes_valid_run_directory(tmp_path: Path) -> No
     ecu = read_csv(out / "ecu.csv", frozenset({"mode"}))
     t = np.asarray(ecu["t_s"])
     modes = np.asarray(ecu["mode"])
-    during = (t > 1.0) & (t < 2.8)
-    assert during.sum() > 140 and np.mean(modes[during] == "NORMAL") > 0.5
+    during = (t > 1.0) & (t < 3.8)
+    assert during.sum() > 240 and np.mean(modes[during] == "NORMAL") > 0.5
     for task in ("ecu_1ms", "ecu_10ms", "plant_1ms"):
         assert s["timing"][task]["cycles"] > 0
     msgs = s["frames"]
@@ -94,9 +114,17 @@ def test_closed_loop_dlc_two_processes_valid_run_directory(tmp_path: Path) -> No
     # Truth at 1 kHz: the plant integrates the steps it missed, so rows are 1 ms apart.
     truth_t = np.asarray(read_csv(out / "truth.csv")["t_s"])
     assert np.allclose(np.diff(truth_t), 1e-3, atol=1e-9)
-    # (ddev-hil plant in real time wrote 2673-2852 rows for 3 s on this loaded box: see
-    # the session report; the rows it writes are 1 ms apart.)
-    assert 2400 <= s["truth_rows"] <= 3001
+    # Every 1 ms of the 4 s is in truth.csv: the plant's schedule starts after its
+    # real-time setup (mlockall), and steps missed later are caught up (a stall > 1 s
+    # would be skipped and counted in lost_steps).
+    assert s["truth_rows"] == 4000 - s["plant"]["plant"]["lost_steps"]
+    assert truth_t[0] == 0.0
+    # One time base: the ECU's yaw-rate estimate follows the truth with its real latency
+    # only (SNS_IMU every 5 ms, ECU_Control every 10 ms), not the plant's start-up offset.
+    truth = read_csv(out / "truth.csv")
+    lag = best_lag_s(truth_t, np.asarray(truth["yaw_rate_radps"]), t,
+                     np.asarray(ecu["yaw_rate_est_radps"]))
+    assert 0.0 <= lag < 0.020, lag
     frames = list(read_bus_log(out / "bus.log"))
     assert len(frames) == sum(m["sent"] for m in msgs.values()) > 3000
     res = subprocess.run([sys.executable, "-m", "cantools", "decode",

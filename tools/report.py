@@ -271,42 +271,78 @@ def _friction(fig: Figure, d: RunData) -> str:
     return f"|estimate − mean truth| at the end {err:.3g}"
 
 
-def _timing(fig: Figure, d: RunData) -> str:
-    """Histograms from timing.csv samples, else from the summary's stored histograms."""
+def _timing_series(d: RunData, what: str) -> tuple[dict[str, tuple[str, Any]], str]:
+    """Per task ("hist", {edges_us, counts}) from the summary's lifetime histograms (every
+    cycle of the run; real-time runs), else ("samples", array) from timing.csv (the last
+    instances each scheduler kept; lockstep runs). `what` is "exec" or "jitter"."""
     series: dict[str, tuple[str, Any]] = {}
+    timing = (d.summary or {}).get("timing", {})
+    for task in TASKS:
+        h = (timing.get(task) or {}).get(f"{what}_hist_us")
+        if isinstance(h, dict) and h.get("counts"):
+            series[task] = ("hist", h)
+    if series:
+        return series, "lifetime histograms in summary.json"
     if d.timing is not None:
         tasks = np.asarray(d.timing["task"])
+        values = np.asarray(d.timing[f"{what}_us"], dtype=float)
         for task in sorted(set(tasks.tolist())):
-            series[task] = ("samples", np.asarray(d.timing["exec_us"])[tasks == task])
-        source = f"{TIMING_CSV} ({len(d.timing)} samples)"
-    else:
-        timing = (d.summary or {}).get("timing", {})
-        for task in TASKS:
-            h = timing.get(task, {}).get("exec_hist_us")
-            if isinstance(h, dict) and h.get("counts"):
-                series[task] = ("hist", h)
-        source = "histograms in summary.json"
-    if not series:
-        raise NotAvailableError(f"no {TIMING_CSV} and no exec_hist_us in summary.json (the summary "
-                           "has percentiles only)")
+            series[task] = ("samples", values[tasks == task])
+        return series, f"{TIMING_CSV} ({len(d.timing)} samples)"
+    raise NotAvailableError(f"no {TIMING_CSV} and no {what}_hist_us in summary.json (the "
+                            "summary has percentiles only)")
+
+
+def _hist_percentile(edges: np.ndarray, counts: np.ndarray, q: float) -> float:
+    """Nearest-rank percentile of a histogram: upper edge of the bin holding the rank."""
+    cum = np.cumsum(counts)
+    rank = max(1, math.ceil(q * float(cum[-1])))
+    return float(edges[1 + int(np.searchsorted(cum, rank))])
+
+
+def _histograms(fig: Figure, d: RunData, what: str, label: str) -> str:
+    series, source = _timing_series(d, what)
     axes = np.atleast_1d(fig.subplots(len(series), 1))
     for ax, (task, (kind, value)) in zip(axes, series.items(), strict=True):
         if kind == "samples":
-            lo, hi = max(float(value.min()), 1e-3), max(float(value.max()), 2e-3)
-            bins = np.geomspace(lo, hi * 1.0001, 40) if hi > lo * 1.5 else 40
-            ax.hist(value, bins=bins)
-            if not isinstance(bins, int):
+            if float(value.max()) <= 0.0:
+                # Lockstep jitter: exactly 0 by construction, one bar.
+                ax.bar([0.0], [len(value)], width=1.0)
+                ax.set_xlim(-5, 5)
+                ax.text(0.98, 0.8, "all 0 (virtual time)", transform=ax.transAxes,
+                        ha="right", fontsize="small")
+                p50 = p99 = 0.0
+            else:
+                lo, hi = max(float(value[value > 0].min()), 1e-3), float(value.max())
+                bins: Any = np.geomspace(lo, hi * 1.0001, 40) if hi > lo * 1.5 else 40
+                ax.hist(np.maximum(value, lo), bins=bins)
+                if not isinstance(bins, int):
+                    ax.set_xscale("log")
+                p50, p99 = (float(v) for v in np.percentile(value, [50, 99]))
+        else:
+            edges, counts = np.asarray(value["edges_us"], float), np.asarray(value["counts"])
+            # Log axis: the first bin may start at 0 (samples <= 1 ns); draw it from 1 ns.
+            shown = edges.copy()
+            shown[0] = max(shown[0], 1e-3)
+            ax.stairs(counts, shown, fill=True)
+            if shown[-1] > shown[0] * 1.5:
                 ax.set_xscale("log")
-            p50, p99 = np.percentile(value, [50, 99])
+            p50, p99 = _hist_percentile(edges, counts, 0.5), _hist_percentile(edges, counts, 0.99)
+        if p99 > 0.0:
             ax.axvline(p99, color="r", ls="--", label=f"p99 {p99:.3g} µs")
             ax.axvline(p50, color="k", ls=":", label=f"p50 {p50:.3g} µs")
             ax.legend(fontsize="small")
-        else:
-            edges, counts = np.asarray(value["edges_us"]), np.asarray(value["counts"])
-            ax.stairs(counts, edges, fill=True)
         ax.set(ylabel="cycles", title=task)
-    axes[-1].set(xlabel="execution time [µs]")
-    return f"execution-time histograms per task from {source}"
+    axes[-1].set(xlabel=f"{label} [µs]")
+    return f"{label} histograms per task from {source}"
+
+
+def _timing(fig: Figure, d: RunData) -> str:
+    return _histograms(fig, d, "exec", "execution time")
+
+
+def _jitter(fig: Figure, d: RunData) -> str:
+    return _histograms(fig, d, "jitter", "start jitter (start − release)")
 
 
 PLOTS: tuple[tuple[str, str, Callable[[Figure, RunData], str]], ...] = (
@@ -318,7 +354,8 @@ PLOTS: tuple[tuple[str, str, Callable[[Figure, RunData], str]], ...] = (
     ("wheel_torque", "Per-wheel torque", _wheel_torque),
     ("estimates", "Estimates vs truth", _estimates),
     ("friction", "Friction estimate vs truth", _friction),
-    ("timing", "Task timing histograms", _timing),
+    ("timing", "Task execution-time histograms", _timing),
+    ("jitter", "Task start-jitter histograms", _jitter),
 )
 
 
@@ -328,7 +365,7 @@ def make_plots(d: RunData) -> list[PlotResult]:
     results = []
     for name, title, fn in PLOTS:
         fig = plt.figure(figsize=(8, 4.8 if name not in ("wheel_torque", "estimates",
-                                                          "timing") else 6.4), dpi=_DPI)
+                                                          "timing", "jitter") else 6.4), dpi=_DPI)
         target = out_dir / f"{name}.png"
         try:
             note = fn(fig, d)

@@ -74,6 +74,36 @@ class Prepared:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass
+class Live:
+    """What a caller (the soak) sees of a running real-time session and how it stops one.
+
+    The session fills `recorder` and `supervisor` while it runs and clears them at the end;
+    `tap` gets every recorded frame (recorder thread) besides bus.log; `stop()` ends the
+    session early like Ctrl-C, but recorded as `status: "stopped"` with the reason."""
+
+    tap: Callable[[can.Message], None] | None = None
+    recorder: Recorder | None = None
+    supervisor: Supervisor | None = None
+    stop_reason: str | None = None
+    _stop: threading.Event = field(default_factory=threading.Event)
+
+    def stop(self, reason: str) -> None:
+        self.stop_reason = reason
+        self._stop.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def pids(self) -> dict[str, int]:
+        """Running children by name (ecu, plant)."""
+        sup = self.supervisor
+        if sup is None:
+            return {}
+        return {c.name: c.pid for c in list(sup.children) if c.poll() is None}
+
+
 def scenario_overrides(opts: RunOptions) -> dict[str, str]:
     """--set KEY=VALUE plus the shortcuts --seed, --mu, --speed-kmh (scenario parameters
     `seed`, `mu`, `entry_speed_kmh`); a shortcut and a --set of the same key conflict."""
@@ -188,6 +218,22 @@ class Recorder:
         self.thread.join(timeout=5.0)
 
 
+def with_histograms(entry: dict[str, Any] | None, stats: Any) -> dict[str, Any] | None:
+    """A summary timing entry plus the scheduler's lifetime `exec_hist_us` and
+    `jitter_hist_us` (dbc.runtime CyclicScheduler.histograms_us) where the child sent them."""
+    if entry is None or not isinstance(stats, dict):
+        return entry
+    for key in ("exec_hist_us", "jitter_hist_us"):
+        h = stats.get(key)
+        if isinstance(h, dict) and h.get("counts"):
+            entry[key] = h
+    return entry
+
+
+class _StopRequestedError(Exception):
+    """Live.stop() was called: leave the supervised block like Ctrl-C."""
+
+
 def parse_child_json(log_path: Path) -> dict[str, Any]:
     """The JSON summary `ddev-hil ecu` prints last ('{' on a line of its own to the end)."""
     try:
@@ -210,7 +256,9 @@ def _child_env() -> dict[str, str]:
     return env
 
 
-def run_realtime(prep: Prepared, run: RunWriter, say: Callable[[str], None]) -> dict[str, Any]:
+def run_realtime(prep: Prepared, run: RunWriter, say: Callable[[str], None],
+                 live: Live | None = None) -> dict[str, Any]:
+    live = live if live is not None else Live()
     opts = prep.options
     out = prep.out
     k = opts.time_scale
@@ -229,7 +277,16 @@ def run_realtime(prep: Prepared, run: RunWriter, say: Callable[[str], None]) -> 
     for f in opts.faults:
         plant_argv += ["--fault", f]
     bus = open_bus(prep.spec)
-    rec = Recorder(bus, run.bus.write)
+    write = run.bus.write
+    tap = live.tap
+    if tap is not None:
+        log_write = write
+
+        def write(msg: can.Message) -> None:
+            log_write(msg)
+            tap(msg)
+
+    rec = Recorder(bus, write)
     rec.start()
     env = _child_env()
     status = "completed"
@@ -243,7 +300,7 @@ def run_realtime(prep: Prepared, run: RunWriter, say: Callable[[str], None]) -> 
             return
         last_progress[0] = now
         run.flush()
-        first, last = rec.plant_first_ts, rec.last_ts
+        first, last = rec.plant_first_ts, rec.plant_last_ts
         if first is None or last is None:
             say(f"run: starting ({now - wall0:.0f} s, {rec.frames} frames so far)")
             return
@@ -252,11 +309,12 @@ def run_realtime(prep: Prepared, run: RunWriter, say: Callable[[str], None]) -> 
         # up (the plant then integrates the missed steps in its next one).
         served = min(1.0, rec.plant_frames / max(sim * 1e3 + 1.0, 1.0))
         t = rec.timing
-        say(f"run: t={sim:6.1f}/{prep.duration_s:g} s  plant steps sent {served:6.1%}  "
-            f"frames {rec.frames}  ecu overruns 1ms/10ms "
+        say(f"run: t={sim:6.1f}/{prep.duration_s:g} s  real-time factor {served / k:.3f} "
+            f"(plant steps sent {served:6.1%})  frames {rec.frames}  ecu overruns 1ms/10ms "
             f"{int(t.get('T1ms_Overruns', 0))}/{int(t.get('T10ms_Overruns', 0))}")
 
     sup = Supervisor()
+    live.recorder, live.supervisor = rec, sup
     plant: Child | None = None
     try:
         with sup:
@@ -265,15 +323,20 @@ def run_realtime(prep: Prepared, run: RunWriter, say: Callable[[str], None]) -> 
                 say(f"run: ecu pid {ecu.pid} on {prep.spec} ({prep.spec_why}); the plant "
                     "starts when the ECU is on the bus")
                 deadline = time.monotonic() + ECU_WAIT_S
-                sup.wait(lambda: rec.ecu_seen.is_set() or time.monotonic() > deadline,
-                         ["ecu"], on_tick=progress)
+                sup.wait(lambda: rec.ecu_seen.is_set() or time.monotonic() > deadline
+                         or live.stopping, ["ecu"], on_tick=progress)
+                if live.stopping:
+                    raise _StopRequestedError
                 if not rec.ecu_seen.is_set():
                     raise ChildFailedError(f"ecu sent no ECU_TorqueCmd within {ECU_WAIT_S:g} s "
                                            f"(log {ecu.log_path}: {ecu.tail(3) or 'empty'})")
                 plant = sup.add(Child("plant", plant_argv, out / "plant.log"), env)
                 say(f"run: plant pid {plant.pid}")
                 p = plant
-                sup.wait(lambda: p.poll() is not None, ["ecu"], on_tick=progress)
+                sup.wait(lambda: p.poll() is not None or live.stopping, ["ecu"],
+                         on_tick=progress)
+                if p.poll() is None:
+                    raise _StopRequestedError
                 if p.poll() != 0:
                     status = "failed"
                     failure = (f"plant exited with status {p.poll()} (log {p.log_path}: "
@@ -281,12 +344,17 @@ def run_realtime(prep: Prepared, run: RunWriter, say: Callable[[str], None]) -> 
             except KeyboardInterrupt:
                 status = "interrupted"
                 say("run: interrupted, stopping plant and ECU")
+            except _StopRequestedError:
+                status = "stopped"
+                failure = live.stop_reason
+                say(f"run: stopped ({live.stop_reason}), stopping plant and ECU")
             except ChildFailedError as exc:
                 status = "failed"
                 failure = str(exc)
             # Leaving the block stops the ECU (SIGINT: it prints its summary) and the rest.
         codes = {c.name: c.poll() for c in sup.children}
     finally:
+        live.recorder, live.supervisor = None, None
         rec.stop()
         bus.shutdown()
     wall = time.monotonic() - wall0
@@ -296,9 +364,9 @@ def run_realtime(prep: Prepared, run: RunWriter, say: Callable[[str], None]) -> 
     plant_json = out / "plant.json"
     plant_sum = json.loads(plant_json.read_text()) if plant_json.exists() else {}
     ecu_sum = parse_child_json(out / "ecu.log")
-    timing = {"ecu_1ms": timing_entry(ecu_sum.get("ecu_1ms")),
-              "ecu_10ms": timing_entry(ecu_sum.get("ecu_10ms")),
-              "plant_1ms": timing_entry(plant_sum.get("timing", {}).get("plant_1ms"))}
+    sources = {"ecu_1ms": ecu_sum.get("ecu_1ms"), "ecu_10ms": ecu_sum.get("ecu_10ms"),
+               "plant_1ms": plant_sum.get("timing", {}).get("plant_1ms")}
+    timing = {name: with_histograms(timing_entry(src), src) for name, src in sources.items()}
     timing_from_bus = None
     if not ecu_sum and rec.timing:
         # The ECU died without its summary: its last ECU_TaskTiming frame on the bus has
@@ -315,12 +383,7 @@ def run_realtime(prep: Prepared, run: RunWriter, say: Callable[[str], None]) -> 
     due = int(ps.get("cycles", 0)) + int(ps.get("skipped", 0))
     on_time = (due - int(ps.get("overruns", 0))) / due if due else None
     sim = float(plant_sum.get("duration_s", 0.0))
-    # Scenario time 0 on the frames' clock: the plant's last step is `sim` after its first
-    # (its summary); its last status frame went out in that step. The first frame is no
-    # reference: the first step can take long (page faults after mlockall).
-    t0 = rec.plant_first_ts
-    if rec.plant_last_ts is not None and sim > 0:
-        t0 = rec.plant_last_ts - (sim - 1e-3) * k
+    t0 = plant_scenario_epoch(plant_sum, rec)
     return {
         "status": status, "failure": failure, "exit_codes": codes,
         "t0_s": t0, "wall_s": round(wall, 3), "simulated_s": sim,
@@ -332,6 +395,17 @@ def run_realtime(prep: Prepared, run: RunWriter, say: Callable[[str], None]) -> 
         "timing": {n: v for n, v in timing.items() if v is not None},
         "plant": plant_sum, "ecu": ecu_sum,
     }
+
+
+def plant_scenario_epoch(plant_sum: dict[str, Any], rec: Recorder) -> float | None:
+    """Scenario time 0 on the frames' clock (time.time()): the plant's own `start_unix_s`
+    (the wall time of its first step's release, plant.runner_realtime). Without it (a plant
+    killed before its summary) the first plant frame on the bus: it went out in the first
+    step, at most that step's execution time after the release."""
+    start = plant_sum.get("start_unix_s")
+    if isinstance(start, int | float) and math.isfinite(start):
+        return float(start)
+    return rec.plant_first_ts
 
 
 def run_lockstep_mode(prep: Prepared, run: RunWriter, say: Callable[[str], None]
@@ -377,7 +451,7 @@ def write_targets(prep: Prepared, run: RunWriter) -> None:
 
 
 def finish(prep: Prepared, run: RunWriter, result: dict[str, Any],
-           say: Callable[[str], None]) -> dict[str, Any]:
+           say: Callable[[str], None], report: bool = True) -> dict[str, Any]:
     """ecu.csv, metrics and summary.json from what the run left, then the report."""
     out = prep.out
     k = prep.options.time_scale
@@ -399,7 +473,7 @@ def finish(prep: Prepared, run: RunWriter, result: dict[str, Any],
     completed = result["status"] == "completed"
     reason = None if completed else (
         "interrupted (Ctrl-C)" if result["status"] == "interrupted"
-        else (result.get("failure") or "failed"))
+        else (result.get("failure") or result["status"]))
     fields: dict[str, Any] = {
         "scenario": {"name": prep.scenario.name, "title": prep.scenario.title,
                      "params": dict(prep.scenario.values)},
@@ -414,6 +488,8 @@ def finish(prep: Prepared, run: RunWriter, result: dict[str, Any],
         **result,
     }
     summary = run.finish(_finite(fields), complete=completed, reason=reason)
+    if not report:
+        return summary
     try:
         from tools.report import make_report
         make_report(out)
@@ -435,7 +511,11 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
-def run(opts: RunOptions, say: Callable[[str], None] = print) -> tuple[Path, dict[str, Any]]:
+def run(opts: RunOptions, say: Callable[[str], None] = print, *, live: Live | None = None,
+        report: bool = True) -> tuple[Path, dict[str, Any]]:
+    """One session: validate, create the run directory, run, write everything. `live`
+    (real time only) lets a caller watch and stop it; `report=False` skips plots/*.png and
+    report.html (`ddev-hil report` makes them later)."""
     prep = prepare(opts)
     created = not prep.out.exists()
     options = {key: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple)
@@ -447,7 +527,7 @@ def run(opts: RunOptions, say: Callable[[str], None] = print) -> tuple[Path, dic
         f"bus {prep.spec}, out {prep.out}")
     try:
         result = (run_lockstep_mode(prep, run_writer, say) if prep.spec == LOCKSTEP
-                  else run_realtime(prep, run_writer, say))
+                  else run_realtime(prep, run_writer, say, live))
     except HilError:
         # Raised before the session ran (e.g. the bus cannot be opened): a user error,
         # so leave nothing behind. Failures during a run are recorded, not raised.
@@ -461,7 +541,7 @@ def run(opts: RunOptions, say: Callable[[str], None] = print) -> tuple[Path, dic
                 else:
                     child.unlink()
         raise
-    summary = finish(prep, run_writer, result, say)
+    summary = finish(prep, run_writer, result, say, report)
     return prep.out, summary
 
 

@@ -330,6 +330,13 @@ class CyclicScheduler:
         self._state(name)
         return self.stats()[name]
 
+    def histograms_us(self, name: str, bins_per_octave: int = 4) -> dict[str, object]:
+        """Lifetime execution-time and start-jitter histograms of a task:
+        `{"exec_hist_us": {edges_us, counts}, "jitter_hist_us": {...}}` (DurationStats)."""
+        state = self._state(name)
+        return {"exec_hist_us": state.exec.histogram_us(bins_per_octave),
+                "jitter_hist_us": state.jitter.histogram_us(bins_per_octave)}
+
     def recent_samples(self, name: str) -> tuple[list[int], list[int]]:
         """(execution times, start jitters) in ns of the task's last `ring_size` instances,
         oldest first, for exact windowed percentiles and timing histograms."""

@@ -120,6 +120,30 @@ class DurationStats:
         values = sorted(self.window())
         return nearest_rank(values, q) if values else 0
 
+    def histogram_us(self, bins_per_octave: int = 4) -> dict[str, list[float] | list[int]]:
+        """Lifetime histogram `{edges_us, counts}` (len(edges) = len(counts) + 1) over the
+        occupied bin range, merged to `bins_per_octave` (a divisor of 32): exact counts of
+        every sample since construction, in the same bounded memory. Empty lists when there
+        are no samples. Bin 0 (samples <= 1 ns) starts at edge 0."""
+        if BINS_PER_OCTAVE % bins_per_octave:
+            raise ValueError(f"bins_per_octave={bins_per_octave}: must divide {BINS_PER_OCTAVE}")
+        if self.count == 0:
+            return {"edges_us": [], "counts": []}
+        group = BINS_PER_OCTAVE // bins_per_octave
+        # Group g holds bins (g-1)*group+1 .. g*group, i.e. values in
+        # (2**((g-1)/bpo), 2**(g/bpo)] ns; group 0 is bin 0 alone.
+        lo = (_bin_of(self.min_ns) + group - 1) // group
+        hi = (_bin_of(self.max_ns) + group - 1) // group
+        counts = [0] * (hi - lo + 1)
+        for index in range(_bin_of(self.min_ns), _bin_of(self.max_ns) + 1):
+            counts[(index + group - 1) // group - lo] += self._hist[index]
+        edges = [0.0 if g == 0 else 2.0 ** ((g - 1) / bins_per_octave) / 1000.0
+                 for g in range(lo, hi + 1)]
+        edges.append(2.0 ** (hi / bins_per_octave) / 1000.0 if hi > 0 else 0.001)
+        if lo == 0 and len(edges) > 1 and edges[1] <= edges[0]:
+            edges[1] = edges[0] + 1e-9
+        return {"edges_us": [round(e, 6) for e in edges], "counts": counts}
+
     def mean_ns(self) -> float:
         return self.sum_ns / self.count if self.count else 0.0
 

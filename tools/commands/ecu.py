@@ -62,7 +62,12 @@ def summary(runner: RealtimeRunner, node: EcuNode) -> dict[str, object]:
     keys = ("cycles", "overruns", "skipped", "exec_p50_us", "exec_p99_us", "jitter_p99_us",
             "overrun_causes")
     periods = sorted(node.command_periods_ns())
-    out: dict[str, object] = {name: {k: s[k] for k in keys} for name, s in stats.items()}
+    tasks: dict[str, dict[str, object]] = {name: {k: s[k] for k in keys}
+                                           for name, s in stats.items()}
+    for sched in (runner.fast_sched, runner.slow_sched):   # lifetime histograms, report plots
+        for name in sched.stats():
+            tasks[name].update(sched.histograms_us(name))
+    out: dict[str, object] = dict(tasks)
     if periods:
         out["torque_cmd_period_us"] = {
             f"p{q}": round(nearest_rank(periods, q / 100.0) / 1e3, 1)
