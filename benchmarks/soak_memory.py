@@ -44,6 +44,8 @@ def main() -> None:
         s = json.loads((out / "soak.json").read_text())
         soak_rss = [float(m.group(1)) for m in
                     re.finditer(r"rss_mb soak (\d+(?:\.\d+)?)", res.stdout)]
+        lines = (out / "sessions.csv").read_text().splitlines()
+        per_session = [ln.rsplit(",", 1)[1] for ln in lines[1:]]
         disk = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs, Python "
           f"{platform.python_version()}, load average {load0[0]:.1f} -> "
@@ -56,6 +58,8 @@ def main() -> None:
     print(f"soak process RSS: {s['rss_baseline_mb']:.1f} MB after session 1, growth "
           f"{growth:+.1f} MB by the end ({per:+.2f} MB per further session); health-line "
           f"samples min {min(soak_rss):.0f} / max {max(soak_rss):.0f} MB")
+    print("soak RSS at the end of each session [MB]: " + " ".join(
+        f"{float(v):.1f}" for v in per_session if v))
     print("peak RSS per process: " + ", ".join(f"{k} {v:.0f} MB"
                                                for k, v in s["rss_max_mb"].items()))
     print(f"bus log: {s['bus_log']['segments_opened']} segments opened, "

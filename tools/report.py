@@ -286,7 +286,8 @@ def _timing_series(d: RunData, what: str) -> tuple[dict[str, tuple[str, Any]], s
     if d.timing is not None:
         tasks = np.asarray(d.timing["task"])
         values = np.asarray(d.timing[f"{what}_us"], dtype=float)
-        for task in sorted(set(tasks.tolist())):
+        present = set(tasks.tolist())
+        for task in [t for t in TASKS if t in present] + sorted(present - set(TASKS)):
             series[task] = ("samples", values[tasks == task])
         return series, f"{TIMING_CSV} ({len(d.timing)} samples)"
     raise NotAvailableError(f"no {TIMING_CSV} and no {what}_hist_us in summary.json (the "

@@ -393,7 +393,7 @@ class Soak:
         row = [t.sessions, run_dir.name, status, summary.get("duration_s"),
                summary.get("wall_s"), lost, e2e, faults,
                *((summary.get("timing", {}).get(k) or {}).get("overruns") for k in TASKS),
-               summary.get("real_time_factor")]
+               summary.get("real_time_factor"), rss_mb(os.getpid())]
         with (self.out / "sessions.csv").open("a", encoding="ascii", newline="") as f:
             csv.writer(f, lineterminator="\n").writerow(
                 ["" if v is None else v for v in row])
@@ -416,7 +416,8 @@ class Soak:
         (self.out / "runs").mkdir()
         with (self.out / "sessions.csv").open("w", encoding="ascii") as f:
             f.write("session,run,status,duration_s,wall_s,frames_lost,e2e_errors,faults,"
-                    "overruns_ecu_1ms,overruns_ecu_10ms,overruns_plant_1ms,real_time_factor\n")
+                    "overruns_ecu_1ms,overruns_ecu_10ms,overruns_plant_1ms,real_time_factor,"
+                    "soak_rss_mb\n")
         mb = 1 << 20
         self.bus_log = SegmentedBusLog(self.out, iface_of(self.spec),
                                        max(1, round(o.segment_mb * mb)), o.segment_s,
