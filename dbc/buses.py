@@ -37,7 +37,8 @@ _IFF_UP: Final = 0x1
 
 _VCAN_FIX: Final = (
     "fix: sudo modprobe vcan; sudo ip link add dev {iface} type vcan; "
-    "sudo ip link set up {iface} -- or use --bus embedded:NAME"
+    "sudo ip link set dev {iface} mtu 72; sudo ip link set up {iface} "
+    "(or: sudo ddev-hil vcan up) -- or use --bus embedded:NAME"
 )
 
 

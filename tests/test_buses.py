@@ -107,8 +107,8 @@ def test_socketcan_without_af_can_says_why_and_how_to_fix(no_af_can: None) -> No
         open_bus("socketcan:vcan0")
     text = one_line(info)
     assert "no AF_CAN in this kernel (errno 97 EAFNOSUPPORT)" in text
-    for fix in ("modprobe vcan", "ip link add dev vcan0 type vcan", "ip link set up vcan0",
-                "--bus embedded:NAME"):
+    for fix in ("modprobe vcan", "ip link add dev vcan0 type vcan", "mtu 72",
+                "ip link set up vcan0", "--bus embedded:NAME"):
         assert fix in text
 
 

@@ -70,13 +70,15 @@ def ecu_rows(frames: Iterable[can.Message], t0_s: float, time_scale: float = 1.0
                *(cmd[f"TrqReq_{w}"] for w in WHEELS), mode]
 
 
-def bus_summary(frames: Sequence[can.Message], net: Network | None = None
+def bus_summary(frames: Sequence[can.Message], net: Network | None = None,
+                time_scale: float = 1.0
                 ) -> tuple[dict[str, Any], dict[str, dict[str, int]], float | None]:
     """(frames, e2e_errors, load_percent) for summary.json.
 
     frames[msg]: `sent` = frames of it on the bus, `received` = those a listener on the bus
-    decoded with a usable E2E status, `lost` = frames its DBC period expects over the
-    recorded span that never appeared, plus the measured median and largest period.
+    decoded with a usable E2E status, `lost` = frames its period (the DBC's x `time_scale`,
+    as the senders of a time-scaled run use it) expects over the recorded span that never
+    appeared, plus the measured median and largest period.
     e2e_errors[msg]: E2E status -> count of the unusable ones. Load = sum of worst-case
     stuffed frame durations (dbc.timing) at the DBC bitrates over the recorded span."""
     net = net if net is not None else load()
@@ -121,7 +123,7 @@ def bus_summary(frames: Sequence[can.Message], net: Network | None = None
     for info in net:
         ts = times.get(info.name, [])
         entry: dict[str, Any] = {"sent": len(ts), "received": usable.get(info.name, 0)}
-        period_s = info.cycle_time_ns / 1e9
+        period_s = info.cycle_time_ns / 1e9 * time_scale
         if len(ts) >= 2 and period_s > 0:
             own_span = ts[-1] - ts[0]
             entry["lost"] = max(0, round(own_span / period_s) + 1 - len(ts))

@@ -470,7 +470,7 @@ def finish(prep: Prepared, run: RunWriter, result: dict[str, Any],
     truth = ({name: np.asarray(truth_table[name], dtype=float)
               for name in ("t_s", "x_m", "y_m", "vx_mps", "ay_mps2", "beta_rad",
                            "yaw_rate_radps")} if len(truth_table) else {})
-    frames_stats, e2e, load_pct = bus_summary(frames)
+    frames_stats, e2e, load_pct = bus_summary(frames, time_scale=prep.options.time_scale)
     metrics, verdicts = scenario_metrics(prep.scenario, truth)
     completed = result["status"] == "completed"
     reason = None if completed else (
