@@ -15,6 +15,7 @@ from ecu.control.dyc import (
     DycMode,
     YawMomentController,
     attainable_yaw_moment,
+    feedforward_linear_range,
     feedforward_yaw_moment,
 )
 from ecu.control.params import G, load_control, load_vehicle
@@ -115,6 +116,23 @@ def test_feedforward_restores_reference_yaw_gain(scale: float) -> None:
     assert gain == pytest.approx(g_ref, rel=1e-6)  # the linear model matches exactly
     # Without feedforward the gain misses the reference by more than the 5 % tolerance.
     assert abs(bare.x[1] / delta - g_ref) / g_ref > 0.05
+
+
+def test_feedforward_linear_range_is_where_the_reference_is_linear() -> None:
+    # Oracle: the reference saturates at delta_lin = gamma_bound / G_d(v) (reference.py).
+    v, bound = 22.0, 0.85 * 0.5 * G / 22.0
+    g_d, _ = steady_state_gains(VEH, VEH.cf_ref, VEH.cr_ref, v)
+    d_lin = bound / g_d
+    for delta in (0.0, 0.3 * d_lin, -d_lin):  # linear range: angle and weight untouched
+        assert feedforward_linear_range(VEH, v, delta, bound) == (delta, 1.0)
+    steer, w = feedforward_linear_range(VEH, v, -1.5 * d_lin, bound)
+    assert steer == pytest.approx(-d_lin, rel=1e-12) and w == pytest.approx(0.5, rel=1e-9)
+    assert feedforward_linear_range(VEH, v, 2.0 * d_lin, bound)[1] == 0.0
+    assert feedforward_linear_range(VEH, v, 0.19, bound)[1] == 0.0  # 180 deg wheel at 80 km/h
+    # Continuous in delta: no step in M_ff when the reference saturates.
+    ws = [feedforward_linear_range(VEH, v, d, bound)[1] * feedforward_linear_range(
+        VEH, v, d, bound)[0] for d in np.linspace(0.0, 3.0 * d_lin, 3001)]
+    assert np.max(np.abs(np.diff(ws))) < 2.0 * d_lin / 1000
 
 
 def run_weave(mode: DycMode, minutes: float, scale: float = 0.8,

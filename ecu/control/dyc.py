@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from enum import Enum
 
 from ecu.control.params import DycParams, VehicleCalib
-from ecu.control.reference import ReferenceOutput, clamp
+from ecu.control.reference import ReferenceOutput, clamp, steady_state_gains
 
 
 class DycMode(Enum):
@@ -55,6 +55,27 @@ def feedforward_yaw_moment(veh: VehicleCalib, cf_hat: float, cr_hat: float, v: f
     k_d = veh.understeer_gradient(veh.cf_ref, veh.cr_ref)
     c_eq = cf_hat * cr_hat * L / (cf_hat + cr_hat)
     return c_eq * (k_hat - k_d) * v * v / (1.0 + k_d * v * v) * steer_rad
+
+
+def feedforward_linear_range(veh: VehicleCalib, v: float, steer_rad: float,
+                             yaw_rate_bound: float) -> tuple[float, float]:
+    """Steering angle and weight at which the feedforward is evaluated (rad, 1).
+
+    The feedforward corrects the *linear* yaw gain; it is only defined where the reference
+    itself is linear, |G_d(v) delta| <= gamma_bound. Beyond that the target is the friction
+    bound, the tyres are at or near their peak, and neither the linear car model nor the
+    stiffness estimates (an RLS fit of the small-slip slope, clipped to [0.5, 1.5] x nominal)
+    say anything about the yaw moment the car needs: extrapolating the linear correction with
+    the steering angle there demanded up to +10 kN*m of yaw-increasing moment while the car
+    was already over-rotating (sine with dwell 180 deg, mu 0.5; docs/control.md). So the
+    angle is clipped to the linear range delta_lin = gamma_bound/G_d, and the weight fades
+    from 1 to 0 as the unbounded target goes from 1x to 2x the bound (no step in M_ff)."""
+    g_d = steady_state_gains(veh, veh.cf_ref, veh.cr_ref, v)[0]
+    if g_d <= 0.0 or yaw_rate_bound <= 0.0:
+        return 0.0, 0.0
+    delta_lin = yaw_rate_bound / g_d
+    ratio = abs(steer_rad) / delta_lin
+    return clamp(steer_rad, -delta_lin, delta_lin), clamp(2.0 - ratio, 0.0, 1.0)
 
 
 def attainable_yaw_moment(veh: VehicleCalib, vx: float, mu: float,
@@ -142,7 +163,9 @@ class YawMomentController:
         ff = 0.0
         fb = 0.0
         if self.mode is DycMode.IMMC:
-            ff = feedforward_yaw_moment(veh, inp.cf_hat, inp.cr_hat, v, inp.steer_rad)
+            steer_ff, weight = feedforward_linear_range(veh, v, inp.steer_rad,
+                                                        ref.yaw_rate_bound)
+            ff = weight * feedforward_yaw_moment(veh, inp.cf_hat, inp.cr_hat, v, steer_ff)
         if self.mode is not DycMode.OFF:
             if self.mode in (DycMode.ASMC, DycMode.IMMC):
                 self._adapt(s, dt)
