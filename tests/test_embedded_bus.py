@@ -15,7 +15,7 @@ import can
 import pytest
 import test_embedded_fixtures
 
-from dbc.embedded import doorbell, layout
+from dbc.embedded import layout
 from dbc.embedded.bus import EmbeddedBus
 from dbc.embedded.directory import DIR_ENV, EmbeddedBusError, base_dir, channel_dir
 from dbc.errors import BusError
@@ -42,9 +42,7 @@ def test_entry_point_opens_embedded_bus(bus_dir: Path) -> None:
         assert bus.protocol == can.CanProtocol.CAN_20
         assert (bus_dir / "t" / f"{bus.endpoint_id}.ring").exists()
         assert (bus_dir / "t" / f"{bus.endpoint_id}.sock").exists()
-    # Shutdown leaves nothing behind but the channel's 64-byte doorbell word, which every
-    # later endpoint of the channel must share (removing it could split a channel in two).
-    assert os.listdir(bus_dir / "t") == (["doorbell"] if doorbell.available else [])
+    assert os.listdir(bus_dir / "t") == []  # shutdown leaves nothing behind
 
 
 def test_classic_frame_reaches_every_other_node_not_the_sender(bus_dir: Path) -> None:
@@ -364,64 +362,21 @@ def test_asyncio_notifier_waits_on_fileno(bus_dir: Path) -> None:
     assert asyncio.run(main()) == [b * 16 + i for b in range(3) for i in range(5)]
 
 
-needs_doorbell = pytest.mark.skipif(not doorbell.available, reason="futex doorbell: x86-64 Linux")
-
-
-@needs_doorbell
-def test_sleeping_receiver_is_woken_by_the_doorbell_not_the_backstop(
+def test_sleeping_receiver_that_just_joined_is_woken_by_the_first_frame(
         bus_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    # With the backstop at 30 s, only a doorbell ring can end the receiver's sleep early.
+    # The sender opened first, so it learns of the receiver only by a rescan; with the
+    # backstop at 30 s, only the sender's wake-up (after a rescan *before* it writes the
+    # frame) can end the receiver's sleep early.
     monkeypatch.setattr("dbc.embedded.bus.BACKSTOP_S", 30.0)
     import threading
     with open_() as tx, open_() as rx:
         got: list[tuple[can.Message | None, float]] = []
         waiter = threading.Thread(target=lambda: got.append((rx.recv(20.0), time.monotonic())))
         waiter.start()
-        time.sleep(0.2)  # let it announce and enter FUTEX_WAIT
+        time.sleep(0.2)  # longer than the scan interval; tx has not looked since rx joined
         sent = time.monotonic()
         tx.send(can.Message(arbitration_id=0x77))
         waiter.join(25.0)
         msg, woke = got[0]
         assert msg is not None and msg.arbitration_id == 0x77
-        assert woke - sent < 5.0, f"woken after {woke - sent:.3f} s: no doorbell wake-up"
-        assert tx._bell is not None and tx._bell.rings >= 1
-        mode = layout.U64.unpack_from(rx._mm, layout.WAKE_MODE_OFFSET)[0]
-        assert mode == layout.WAKE_DOORBELL
-
-
-@needs_doorbell
-def test_fileno_after_doorbell_frames_is_readable_at_once(bus_dir: Path) -> None:
-    # Frames that arrived while the receiver slept on the doorbell must make the descriptor
-    # readable the moment fileno() is first asked for; later frames come by datagram.
-    with open_() as tx, open_() as rx:
-        assert rx.recv(0) is None
-        tx.send(can.Message(arbitration_id=0x8))  # answered by the doorbell
-        fd = rx.fileno()
-        assert layout.U64.unpack_from(rx._mm, layout.WAKE_MODE_OFFSET)[0] == layout.WAKE_SOCKET
-        assert select.select([fd], [], [], 1.0)[0] == [fd]
-        msg = rx.recv(0)
-        assert msg is not None and msg.arbitration_id == 0x8
-        assert rx.recv(0) is None
-        assert select.select([fd], [], [], 0.05)[0] == []
-        tx.send(can.Message(arbitration_id=0x9))
-        assert select.select([fd], [], [], 1.0)[0] == [fd]
-
-
-@needs_doorbell
-def test_doorbell_values_differ_between_ringers_and_rings(bus_dir: Path) -> None:
-    d = channel_dir("bell", None)
-    a = doorbell.Doorbell(d, "100-aaaa")
-    b = doorbell.Doorbell(d, "101-bbbb")
-    try:
-        seen = []
-        for ringer in (a, b, a, b, a):
-            ringer.ring()
-            seen.append(b.value())
-        assert len(set(seen)) == len(seen)  # every ring wrote a new value
-        assert a.value() == b.value()       # one shared word
-        start = time.monotonic()
-        b.wait(b.value() ^ 1, 5.0)          # not the current value: returns at once
-        assert time.monotonic() - start < 1.0
-    finally:
-        a.close()
-        b.close()
+        assert woke - sent < 5.0, f"woken after {woke - sent:.3f} s: by the backstop"

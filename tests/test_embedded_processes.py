@@ -33,9 +33,7 @@ def child(code: str, *args: str) -> subprocess.Popen[str]:
 
 
 def rings(directory: Path) -> set[str]:
-    if not directory.exists():
-        return set()
-    return {n[:-5] for n in os.listdir(directory) if n.endswith((".ring", ".sock"))}
+    return {n[:-5] for n in os.listdir(directory)} if directory.exists() else set()
 
 
 def wait_for(predicate, timeout_s: float, what: str) -> None:  # type: ignore[no-untyped-def]

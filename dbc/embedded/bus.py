@@ -3,13 +3,11 @@
 Brokerless shared-memory fan-out: every bus instance (endpoint) owns a ring of frame slots
 in a file of the channel directory and writes each frame it sends once, into that ring;
 every other endpoint maps the ring and reads it at its own pace. An endpoint that has
-nothing to read announces so in its ring header and sleeps on the channel's futex doorbell
-(dbc/embedded/doorbell.py); a sender that sees an announcement rings the doorbell once,
-waking every sleeper with one system call. An endpoint whose `fileno()` was asked for (a
-user waiting in select/asyncio) sleeps on its AF_UNIX datagram socket instead, and senders
-send it one wake-up datagram. So a busy receiver costs the sender nothing but a memory
-read per frame, and a receiver reads bursts without a system call per frame. Design,
-measurements and the overflow policy are in docs/embedded_bus.md.
+nothing to read sleeps on its own AF_UNIX datagram socket after announcing so in its ring
+header; a sender that sees the announcement sends it one wake-up datagram. So a busy
+receiver costs the sender nothing but a memory read per frame, and a receiver reads bursts
+without a system call per frame. Design, measurements and the overflow policy are in
+docs/embedded_bus.md.
 
 Semantics (those of vcan): every frame reaches every *other* endpoint on the channel that
 was open when it was sent, in send order per sender; own frames only with
@@ -39,8 +37,7 @@ from typing import Any, Final
 import can
 from can import CanProtocol, Message
 
-from dbc.embedded import directory, doorbell, layout
-from dbc.embedded.doorbell import Doorbell
+from dbc.embedded import directory, layout
 from dbc.embedded.endpoint import OwnRing, PeerRing, survey
 
 #: How often the channel directory is looked at for endpoints that came or went. A stat()
@@ -64,9 +61,6 @@ _HEADER_SIZE = layout.HEADER_SIZE
 _SLOT_SIZE = layout.SLOT_SIZE
 _HEAD_OFFSET = layout.HEAD_OFFSET
 _WAIT_GEN_OFFSET = layout.WAIT_GEN_OFFSET
-_WAKE_MODE_OFFSET = layout.WAKE_MODE_OFFSET
-_GEN_MODE = layout.GEN_MODE
-_WAKE_SOCKET = layout.WAKE_SOCKET
 
 #: flags byte -> (extended, remote, error, fd, brs, esi): one lookup per received frame
 #: instead of six bit tests and bool() calls.
@@ -137,9 +131,6 @@ class EmbeddedBus(can.BusABC):
         self._mm = self._ring.mm
         self._mask = self._ring.mask
         self._head = 0
-        self._bell: Doorbell | None = None
-        self._bell_expected = 0
-        self._use_socket = True
         self._sock_path = self._dir / f"{self._ring.endpoint_id}.sock"
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         try:
@@ -148,17 +139,8 @@ class EmbeddedBus(can.BusABC):
             self._sock.setblocking(False)
             self._poller = select.poll()
             self._poller.register(self._sock, select.POLLIN)
-            if doorbell.available:
-                try:
-                    self._bell = Doorbell(self._dir, self._ring.endpoint_id)
-                    self._bell_expected = self._bell.value()
-                except OSError:
-                    self._bell = None  # e.g. a foreign doorbell file: datagrams still work
-            self._use_socket = self._bell is None
-            _U64.pack_into(self._mm, _WAKE_MODE_OFFSET,
-                           _WAKE_SOCKET if self._use_socket else layout.WAKE_DOORBELL)
-            # Start announced as asleep: then the first frame wakes us (and, once fileno()
-            # was asked for, makes it readable) even before recv was ever called.
+            # Start announced as asleep: then the first frame makes fileno() readable even
+            # for a user who waits on the descriptor before ever calling recv (asyncio).
             self._sleep_gen = 1
             _U64.pack_into(self._mm, _WAIT_GEN_OFFSET, self._sleep_gen)
             self._asleep = True
@@ -228,21 +210,11 @@ class EmbeddedBus(can.BusABC):
             # image, so one of the two always sees the other's store.
             self._fence_lock.acquire()
             self._fence_lock.release()
-            ring_bell = False
             for peer in self._peers:
-                gen, mode = _GEN_MODE.unpack_from(peer.mm, _WAIT_GEN_OFFSET)
+                gen = _U64.unpack_from(peer.mm, _WAIT_GEN_OFFSET)[0]
                 if gen and gen != peer.last_woken:
                     peer.last_woken = gen
-                    if mode == _WAKE_SOCKET or self._bell is None:
-                        self._wake(peer)
-                    else:
-                        ring_bell = True
-            if ring_bell:
-                # One system call wakes every doorbell sleeper; the value it writes differs
-                # from the one each of them read before announcing its sleep (which we
-                # have just seen), so a sleeper that has not reached FUTEX_WAIT yet returns
-                # from it at once.
-                self._bell.ring()  # type: ignore[union-attr]
+                    self._wake(peer)
 
     def _wake(self, peer: PeerRing) -> None:
         try:
@@ -331,13 +303,9 @@ class EmbeddedBus(can.BusABC):
             if deadline is not None:
                 wait_s = min(wait_s, deadline - time.monotonic())
                 if wait_s <= 0:
-                    # Stay announced: a sender wakes us (or makes fileno() readable) with
-                    # its next frame.
+                    # Stay announced: a sender makes fileno() readable with its next frame.
                     return None
-            if self._use_socket:
-                self._poller.poll(wait_s * 1e3)
-            else:
-                self._bell.wait(self._bell_expected, wait_s)  # type: ignore[union-attr]
+            self._poller.poll(wait_s * 1e3)
             if self._closed:  # shut down by another thread while we slept
                 return None
             self._wake_up()
@@ -348,22 +316,14 @@ class EmbeddedBus(can.BusABC):
     def _announce_sleep(self) -> None:
         """Tell senders we are about to sleep, so that the next frame sends a wake-up.
 
-        A sleep generation that no sender has answered yet is kept as it is. Doorbell
-        sleepers read the doorbell *before* announcing: a sender rings it only after
-        seeing the announcement, so the value it writes is not the one we wait on.
-        Datagram wake-ups are drained only here, when the rings are empty, so that fileno()
-        stays readable as long as frames are waiting (what an asyncio Notifier relies on).
+        Wake-ups are drained only here, when the rings are empty, so that fileno() stays
+        readable as long as frames are waiting (what an asyncio Notifier relies on). A
+        sleep generation that no sender has answered yet is kept as it is.
         """
-        if self._use_socket:
-            if self._asleep and not self._poller.poll(0):
-                return
-            while self._poller.poll(0):
-                self._sock.recv(64)
-        else:
-            bell = self._bell.value()  # type: ignore[union-attr]
-            if self._asleep and bell == self._bell_expected:
-                return
-            self._bell_expected = bell
+        if self._asleep and not self._poller.poll(0):
+            return
+        while self._poller.poll(0):
+            self._sock.recv(64)
         self._sleep_gen += 1
         _U64.pack_into(self._mm, _WAIT_GEN_OFFSET, self._sleep_gen)
         self._asleep = True
@@ -514,32 +474,8 @@ class EmbeddedBus(can.BusABC):
     # -- python-can plumbing ---------------------------------------------------------
 
     def fileno(self) -> int:
-        """The wake-up socket: readable whenever frames may be waiting (for select/asyncio).
-
-        From the first call on, this endpoint sleeps on its socket instead of the doorbell
-        and senders wake it with datagrams (a descriptor cannot watch a futex).
-        """
-        if not self._use_socket and not self._closed:
-            self._switch_to_socket()
+        """The wake-up socket: readable whenever frames may be waiting (for select/asyncio)."""
         return self._sock.fileno()
-
-    def _switch_to_socket(self) -> None:
-        with self._rx_lock:
-            self._use_socket = True
-            _U64.pack_into(self._mm, _WAKE_MODE_OFFSET, _WAKE_SOCKET)
-            if self._asleep:
-                # A new generation: senders that answered the current one by the doorbell
-                # answer this one with a datagram.
-                self._sleep_gen += 1
-                _U64.pack_into(self._mm, _WAIT_GEN_OFFSET, self._sleep_gen)
-            self._fence_lock.acquire()
-            self._fence_lock.release()
-            waiting = bool(self._pending) or any(
-                p.head() > p.cursor for p in (*self._peers, *filter(None, [self._own_reader]))
-            )
-        if waiting:  # frames came before the switch: make the descriptor readable now
-            with contextlib.suppress(BlockingIOError):
-                self._sock.sendto(b"\x00", os.fsencode(self._sock_path))
 
     def shutdown(self) -> None:
         if self._closed:
@@ -559,8 +495,6 @@ class EmbeddedBus(can.BusABC):
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(self._sock_path)
             self._sock.close()
-            if self._bell is not None:
-                self._bell.close()
             self._ring.close(self._head)
         # Leave the directory tidy: remove rings of others whose linger time is over.
         survey(self._dir, frozenset())

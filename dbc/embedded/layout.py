@@ -11,8 +11,6 @@ lines so that the sender's head updates do not invalidate the line readers poll 
     24   created_s f64  time.time() when the ring was created
     32   closed_s f64   time.time() when its owner shut it down; 0 while open (or if killed)
     64   wait_gen u64   0 = the owner is busy; g > 0 = the owner sleeps in generation g
-    72   wake_mode u64  how to wake the owner: WAKE_DOORBELL (the channel's futex doorbell)
-                        or WAKE_SOCKET (a datagram to its socket, once fileno() was asked)
     128  head u64       number of frames ever written; the next frame gets index `head`
     192  slot[0], slot[1], ... slot[slots - 1]
 
@@ -39,17 +37,12 @@ import struct
 from typing import Final
 
 MAGIC: Final = b"DDEVRING"
-VERSION: Final = 2  # 2: wake_mode (doorbell wake-ups)
+VERSION: Final = 1
 
 HEADER = struct.Struct("<8sIIIIdd")
 CLOSED_OFFSET: Final = 32
 F64 = struct.Struct("<d")
 WAIT_GEN_OFFSET: Final = 64
-#: wait_gen and wake_mode, read by a sender in one unpack.
-GEN_MODE = struct.Struct("<QQ")
-WAKE_MODE_OFFSET: Final = 72
-WAKE_DOORBELL: Final = 0
-WAKE_SOCKET: Final = 1
 HEAD_OFFSET: Final = 128
 HEADER_SIZE: Final = 192
 
