@@ -12,6 +12,18 @@ steady-state gain G_ay = vx²/(l i_s (1 + K vx²)). The human limits are a pure 
 e^(−td s) and an action lag 1/(1 + th s): δw** = lag(delay(δw*)); the lateral-acceleration
 feedback Δδw = H (ay* − ay)/(1 + th s) corrects for the model error; δw = δw** + Δδw.
 
+The point the driver predicts (frame origin and vy of 3.41, preview x = vx·τp from it) is
+the body point with no steady-state lateral velocity on the nominal linear bicycle, d behind
+the CG, d = b (1 − vx²/v0²), v0² = b l Cr/(m a): the rear-axle centre at standstill, the
+CG (the book's law unchanged) from v0 = 15.54 m/s on. Why: at low speed the CG slides
+sideways kinematically with the steer angle, vy = (b/l) vx δ, so a CG-based law feeds δ
+back onto itself with gain 2 b i_s (1 + K vx²)/(τp vx) (22 at 4 m/s) through the 0.25 s
+human delay and limit-cycled at ±250° hand-wheel on the NEDC's straight road; the rear-axle
+centre has no kinematic lateral velocity (vy − b r = 0 without tyre slip), and with it the
+law is pure pursuit at low speed, δ = 2 l fp/(vx τp)², whose loop crossover 2/τp does not
+grow as the speed falls (docs/scenarios.md, driver tuning). Below 0.3 m/s forward speed
+(standing, rolling back) the driver holds the wheel.
+
 Longitudinal (eqs 3.47-3.51): s = vx − vd, reaching law ṡ = −k s − ε sat(s/φ); the total
 wheel torque that achieves it is T = R [m_eq (v̇d − vy r − k s − ε sat(s/φ)) + F_drag +
 F_roll] with m_eq = m + 4 Iw/R² (the wheel-inertia term of 3.51), mapped to pedals.
@@ -40,6 +52,10 @@ DRIVER_PARAMS_PATH = Path(__file__).resolve().parent / "params" / "driver.toml"
 # Below this speed the steady-state gain G_ay ∝ vx² vanishes and δw* = ay*/G_ay would blow
 # up; a driver creeping along does not steer from the preview law anyway.
 _MIN_STEER_SPEED_MPS = 2.0
+# Below this forward speed (standing, or rolling backwards) the driver holds the wheel: a
+# forward-looking preview law acting on a car that moves backwards has the sign of its yaw
+# response reversed, i.e. it is positive feedback.
+_STEER_HOLD_SPEED_MPS = 0.3
 # Rolling resistance acts only while rolling; fade it in over this speed so that a car
 # standing still is not asked for drive torque to overcome a force that is not there.
 _ROLL_FADE_SPEED_MPS = 0.5
@@ -55,10 +71,13 @@ class DriverParams:
     """Driver model parameters (plant/params/driver.toml, SI units)."""
 
     preview_time_s: float
+    preview_distance_min_m: float
     neural_delay_s: float
     action_lag_s: float
     ay_feedback_gain_rad_per_mps2: float
     wheelbase_m: float
+    rear_axle_distance_m: float
+    zero_sideslip_speed_mps: float
     steering_ratio: float
     understeer_gradient_s2pm2: float
     steering_wheel_angle_max_rad: float
@@ -79,10 +98,13 @@ class DriverParams:
 
 _DRIVER_SPECS = (
     Spec("preview_time", "s", 0.3, 3.0),
+    Spec("preview_distance_min", "m", 0.5, 30.0),
     Spec("neural_delay", "s", 0.0, 0.6),
     Spec("action_lag", "s", 0.0, 0.3),
     Spec("ay_feedback_gain", "rad/(m/s^2)", 0.0, 1.0),
     Spec("wheelbase", "m", 1.5, 5.0),
+    Spec("rear_axle_distance", "m", 0.3, 4.0),
+    Spec("zero_sideslip_speed", "m/s", 3.0, 60.0),
     Spec("steering_ratio", "1", 5.0, 30.0),
     Spec("understeer_gradient", "s^2/m^2", -0.005, 0.01),
     Spec("steering_wheel_angle_max", "rad", 1.0, 20.0),
@@ -117,10 +139,13 @@ def load_driver_params(path: Path = DRIVER_PARAMS_PATH,
     pedals = load_pedal_map(values["wheel_radius"])
     return DriverParams(
         preview_time_s=values["preview_time"],
+        preview_distance_min_m=values["preview_distance_min"],
         neural_delay_s=values["neural_delay"],
         action_lag_s=values["action_lag"],
         ay_feedback_gain_rad_per_mps2=values["ay_feedback_gain"],
         wheelbase_m=values["wheelbase"],
+        rear_axle_distance_m=values["rear_axle_distance"],
+        zero_sideslip_speed_mps=values["zero_sideslip_speed"],
         steering_ratio=values["steering_ratio"],
         understeer_gradient_s2pm2=values["understeer_gradient"],
         steering_wheel_angle_max_rad=values["steering_wheel_angle_max"],
@@ -410,12 +435,13 @@ class Driver:
         obs.check()
         self._t += dt_s
         t = self._t
-        p = self.params
         preview: PreviewPoint | None = None
         if self._search is not None:
             vx_prev = max(obs.vx_mps, _MIN_STEER_SPEED_MPS)
-            preview = self._search.search(obs.x_m, obs.y_m, obs.yaw_rad,
-                                          vx_prev * p.preview_time_s)
+            d = self._reference_offset_m(obs.vx_mps)   # predicted point d behind the CG
+            preview = self._search.search(obs.x_m - d * math.cos(obs.yaw_rad),
+                                          obs.y_m - d * math.sin(obs.yaw_rad), obs.yaw_rad,
+                                          vx_prev * self._preview_time_s(obs.vx_mps))
         steer, fp, ay_star, ideal, corr = self._steering(obs, dt_s, preview)
         accel, brake, vd, s, torque = self._pedals(obs, dt_s, preview)
         self.internals = DriverInternals(t, fp, ay_star, ideal, corr, vd, s, torque,
@@ -423,6 +449,22 @@ class Driver:
         return DriverCommand(steer, accel, brake)
 
     # -- lateral ---------------------------------------------------------------------------
+    def _preview_time_s(self, vx_mps: float) -> float:
+        """τp, stretched at low speed so the preview distance vx τp never falls below
+        preview_distance_min: the loop crossover 2/τp then falls with the speed instead of
+        meeting the human delay and the tyre lag σ/vx, which both grow in angle there."""
+        p = self.params
+        return max(p.preview_time_s,
+                   p.preview_distance_min_m / max(vx_mps, _MIN_STEER_SPEED_MPS))
+
+    def _reference_offset_m(self, vx_mps: float) -> float:
+        """Distance d behind the CG of the body point the driver predicts: the point with no
+        steady-state lateral velocity on the nominal linear bicycle, vy − d r = 0, i.e.
+        d = b (1 − vx²/v0²) with v0² = b l Cr/(m a) (b at standstill: the rear-axle centre,
+        0 from v0 = 15.54 m/s on: the CG of the book's law), never ahead of the CG."""
+        p = self.params
+        return p.rear_axle_distance_m * max(0.0, 1.0 - (vx_mps / p.zero_sideslip_speed_mps)**2)
+
     def _steering(self, obs: DriverObservation, dt_s: float, preview: PreviewPoint | None
                   ) -> tuple[float, float, float, float, float]:
         p = self.params
@@ -430,9 +472,12 @@ class Driver:
             angle = float(self.lateral.angle_rad(self._t))
             return self._limit_steer(angle, dt_s), 0.0, 0.0, angle, 0.0
         assert preview is not None
-        tp = p.preview_time_s
+        tp = self._preview_time_s(obs.vx_mps)
         fp = preview.offset_m
-        ay_star = 2.0 * (fp - obs.vy_mps * tp) / tp**2                       # eq 3.41
+        vy_ref = obs.vy_mps - self._reference_offset_m(obs.vx_mps) * obs.yaw_rate_radps
+        ay_star = 2.0 * (fp - vy_ref * tp) / tp**2                           # eq 3.41
+        if obs.vx_mps < _STEER_HOLD_SPEED_MPS:
+            return self._steer, fp, ay_star, self._steer, 0.0
         vx = max(obs.vx_mps, _MIN_STEER_SPEED_MPS)
         gain = vx**2 / (p.wheelbase_m * p.steering_ratio
                         * (1.0 + p.understeer_gradient_s2pm2 * vx**2))       # G_ay

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import pytest
 
 from plant.driver import (
     Driver,
@@ -161,6 +162,32 @@ def test_recovers_from_a_lateral_offset_without_oscillating() -> None:
         log = simulate(driver, PARAMS.pedals, 0.0, 1.0, v, 10.0, dt_s=0.01)
         assert abs(log.y[-100:]).max() < 0.01     # settled
         assert -log.y.min() < 0.25                # overshoot below 25 % of the offset
+
+
+def test_reference_point_has_no_steady_state_lateral_velocity() -> None:
+    # Oracle: the steady-state linear bicycle of this file (own equations), vy/r at speed v.
+    driver = Driver(PARAMS, FollowPath(straight_path(100.0, 10.0)), PathSpeed())
+    for v in (2.0, 5.0, 10.0, 14.0):
+        # Steady state of vy_dot = 0, r_dot = 0 at delta_f = 1: a 2x2 linear system.
+        a11, a12 = -(CF + CR) / (M * v), -(A * CF - B * CR) / (M * v) - v
+        a21, a22 = -(A * CF - B * CR) / (IZ * v), -(A * A * CF + B * B * CR) / (IZ * v)
+        vy, r = np.linalg.solve([[a11, a12], [a21, a22]], [-CF / M, -A * CF / IZ])
+        assert driver._reference_offset_m(v) == pytest.approx(vy / r, rel=0.01)
+    assert driver._reference_offset_m(20.0) == 0.0     # above v0 = 15.54 m/s: the CG
+    assert driver._reference_offset_m(0.0) == pytest.approx(B)
+
+
+def test_no_steering_limit_cycle_on_a_straight_road_at_low_speed() -> None:
+    # With the CG as predicted point the driver limit-cycled at +-128..202 deg hand-wheel
+    # on this model at 5-14 km/h (measured); the steering must settle to ~0 on a straight.
+    for kmh in (5.0, 10.0, 14.0, 20.0):
+        v = kmh / 3.6
+        driver = Driver(PARAMS, FollowPath(straight_path(1000.0, v)), PathSpeed())
+        log = simulate(driver, PARAMS.pedals, 0.0, 0.1, v, 15.0, dt_s=0.01)
+        late = log.t > 10.0
+        # Measured <= 2.2 deg, decaying (5 km/h: the 6 m minimum preview makes it slow).
+        assert np.degrees(np.abs(log.steer[late])).max() < 3.0
+        assert np.abs(log.y[late]).max() < 0.01
 
 
 class Trapezoid:
