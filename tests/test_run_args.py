@@ -68,3 +68,19 @@ def test_out_that_is_a_file_or_non_empty_dir(tmp_path: Path,
     err = capsys.readouterr().err
     assert "exists and is not a directory" in err and "directory is not empty" in err
     assert sorted(p.name for p in d.iterdir()) == ["keep"]
+
+
+def test_child_summary_missing_empty_or_cut_short_reads_as_empty(tmp_path: Path) -> None:
+    # A plant stopped by SIGTERM/SIGKILL leaves the --summary file it opened at start empty
+    # (seen in tests/test_soak_realtime.py): the session must not die on it.
+    from tools.session import read_child_summary
+    f = tmp_path / "plant.json"
+    assert read_child_summary(f) == {}
+    f.write_text("")
+    assert read_child_summary(f) == {}
+    f.write_text('{"duration_s": 3.0, "timing": {')
+    assert read_child_summary(f) == {}
+    f.write_text("[1, 2]")
+    assert read_child_summary(f) == {}
+    f.write_text('{"duration_s": 3.0}\n')
+    assert read_child_summary(f) == {"duration_s": 3.0}

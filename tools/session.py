@@ -235,6 +235,18 @@ class _StopRequestedError(Exception):
     """Live.stop() was called: leave the supervised block like Ctrl-C."""
 
 
+def read_child_summary(path: Path) -> dict[str, Any]:
+    """A child's JSON summary file, or {} when it is missing, empty or cut short: the plant
+    opens its --summary file at start (so a bad path fails before the run) and a child
+    stopped by a signal or killed after the grace time may never fill it. The session is
+    then recorded from its exit codes and the bus, not lost to a traceback."""
+    try:
+        obj = json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError):
+        return {}
+    return obj if isinstance(obj, dict) else {}
+
+
 def parse_child_json(log_path: Path) -> dict[str, Any]:
     """The JSON summary `ddev-hil ecu` prints last ('{' on a line of its own to the end)."""
     try:
@@ -363,8 +375,7 @@ def run_realtime(prep: Prepared, run: RunWriter, say: Callable[[str], None],
     if rec.error is not None:
         status = "failed"
         failure = f"recorder: {rec.error}"
-    plant_json = out / "plant.json"
-    plant_sum = json.loads(plant_json.read_text()) if plant_json.exists() else {}
+    plant_sum = read_child_summary(out / "plant.json")
     ecu_sum = parse_child_json(out / "ecu.log")
     sources = {"ecu_1ms": ecu_sum.get("ecu_1ms"), "ecu_10ms": ecu_sum.get("ecu_10ms"),
                "plant_1ms": plant_sum.get("timing", {}).get("plant_1ms")}
