@@ -1,6 +1,7 @@
 """Embedded bus: throughput to 1 and 4 listener processes, latency at a paced rate, losses.
 
     python benchmarks/embedded_bus.py [--frames N] [--rate FRAMES_PER_S] [--listeners 1,4]
+    python benchmarks/embedded_bus.py --compare REV [--rounds 3] ...   # A/B, interleaved
 
 Each listener is a separate OS process (this script with --listen). The sender puts a
 sequence number in the first 8 payload bytes; listeners count gaps (lost) and going-back
@@ -11,12 +12,22 @@ Runs, for each listener count (and with --designs the rejected alternative too):
   which each listener received them, and losses (a sender never waits for receivers, so a
   sender faster than a receiver overruns the receiver's ring and the loss is counted);
 - paced: N frames at --rate (default 40,000/s), sent in bursts of --burst frames on an
-  absolute schedule; reports latency p50/p99/max over all listeners and losses.
+  absolute schedule; reports latency p50/p90/p99/p99.9/max over all listeners and losses.
+
+Load-robust counters per process (from /proc/self/schedstat and /proc/self/status), per
+frame: CPU time, voluntary context switches (= wake-ups: every sleep ends in one), forced
+ones (preemptions), and the run-queue wait per wake-up (time runnable but not running: the
+scheduling latency other processes cause). The sender also reports the wake-up datagrams
+it sent per frame, listeners the frames one wake-up delivered.
+
+--compare REV runs the paced test alternately on `git archive REV dbc` and on this tree,
+--rounds times, each in a fresh process, so both designs see the same box load.
 """
 
 from __future__ import annotations
 
 import argparse
+import array
 import contextlib
 import ctypes
 import json
@@ -30,12 +41,41 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import can
 
-# Runs from a checkout without installation too.
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+#: Directory whose dbc/ the run uses (set by --compare for its children; inherited by the
+#: listener processes); default: the checkout this script is in, installed or not.
+SRC_ENV = "EMBEDDED_BUS_BENCH_SRC"
+sys.path.insert(0, os.environ.get(SRC_ENV) or str(Path(__file__).resolve().parents[1]))
+_SEQ = struct.Struct("<Q")
+
+
+def counters() -> dict[str, float]:
+    """This process's scheduler counters: CPU s, run-queue wait s, voluntary and forced
+    context switches."""
+    run_ns, wait_ns, _ = (int(x) for x in Path("/proc/self/schedstat").read_text().split())
+    out = {"cpu_s": time.process_time(), "rq_wait_s": wait_ns / 1e9, "run_s": run_ns / 1e9}
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("voluntary_ctxt_switches"):
+            out["vol"] = float(line.split()[1])
+        elif line.startswith("nonvoluntary_ctxt_switches"):
+            out["forced"] = float(line.split()[1])
+    return out
+
+
+def per_frame(before: dict[str, float], after: dict[str, float], frames: int) -> dict:
+    """Counter deltas per frame (CPU µs, wake-ups, preemptions) and per wake-up (wait µs)."""
+    d = {k: after[k] - before[k] for k in before}
+    n = max(frames, 1)
+    return {
+        "cpu_us": d["cpu_s"] / n * 1e6,
+        "wakeups": d["vol"] / n,
+        "forced": d["forced"] / n,
+        "rq_wait_us_per_wakeup": d["rq_wait_s"] / max(d["vol"] + d["forced"], 1) * 1e6,
+    }
 
 
 def machine() -> str:
@@ -69,47 +109,54 @@ def real_time(priority: int) -> None:
 
 
 def listen(channel: str, frames: int, idle_s: float, priority: int = 0) -> None:
-    """Listener process: receive until `frames` arrived or nothing came for idle_s."""
+    """Listener process: receive until `frames` arrived or nothing came for idle_s.
+
+    Per frame it does what a latency probe must and no more: one clock read, one append
+    of the latency, a sequence check (the cheaper the probe, the less it skews the
+    transport's own figures)."""
     real_time(priority)
     bus = can.Bus(interface="embedded", channel=channel, ignore_config=True)
     print("ready", flush=True)
     expected = 0
     got = lost = reordered = 0
-    cpu0 = time.process_time()
-    lat_us: list[float] = []
+    lat_s = array.array("d")
+    note = lat_s.append
+    seq_of = _SEQ.unpack_from
+    clock = time.time
     first = last = 0.0
+    msg = bus.recv(idle_s + 5.0)  # the sender starts after every listener is ready
+    c0 = counters()
+    sleeps0 = getattr(bus, "sleeps", getattr(bus, "_sleep_gen", 0))
     try:
-        while got < frames:
-            msg = bus.recv(idle_s)
-            if msg is None:
-                break
-            now = time.time()
-            seq = int.from_bytes(msg.data[:8], "little")
-            if got == 0:
-                first = now
-            last = now
+        first = clock()
+        while msg is not None:
+            now = clock()
+            note(now - msg.timestamp)
+            seq = seq_of(msg.data)[0]
             got += 1
-            lat_us.append((now - msg.timestamp) * 1e6)
-            if seq > expected:
-                lost += seq - expected
-            elif seq < expected:
-                reordered += 1
+            if seq != expected:
+                if seq > expected:
+                    lost += seq - expected
+                else:
+                    reordered += 1
             expected = max(expected, seq + 1)
+            last = now
+            if got >= frames:
+                break
+            msg = bus.recv(idle_s)
+        c1 = counters()
         lost += frames - expected  # frames at the end that never came
         dropped = bus.dropped_frames
-        cpu_s = time.process_time() - cpu0
-        sleeps = getattr(bus, "_sleep_gen", 0)  # sleep announcements: wake-up cycles
+        sleeps = getattr(bus, "sleeps", getattr(bus, "_sleep_gen", 0)) - sleeps0
     finally:
         bus.shutdown()
-    lat_us.sort()
+    lat_us = sorted(x * 1e6 for x in lat_s)
     print(json.dumps({
         "got": got, "lost": lost, "reordered": reordered, "dropped_counted": dropped,
         "rx_rate": got / (last - first) if last > first else 0.0, "lat_us": lat_us,
-        "cpu_us_per_frame": cpu_s / got * 1e6 if got else 0.0,
         "frames_per_sleep": got / sleeps if sleeps else 0.0,
+        **per_frame(c0, c1, got),
     }), flush=True)
-
-
 
 
 RAW_RECORD = struct.Struct("<QdIBBBx56s")  # seq, stamp, id, flags, dlc, len, data: 80 bytes
@@ -212,6 +259,10 @@ def run_raw(kind: str, listeners: int, frames: int) -> dict:
             "rx_cpu_us": [r["cpu_us_per_frame"] for r in results]}
 
 
+def pct(lat: list[float], q: float) -> float:
+    return lat[int(q * (len(lat) - 1))] if lat else float("nan")
+
+
 def run(channel: str, listeners: int, frames: int, rate: float | None, burst: int,
         priority: int = 0) -> dict:
     procs = [
@@ -233,7 +284,8 @@ def run(channel: str, listeners: int, frames: int, rate: float | None, burst: in
             while bus.peer_count < listeners and time.monotonic() < deadline:
                 bus.recv(0.01)  # lets the bus rescan the directory
             msg = can.Message(arbitration_id=0x100, is_extended_id=False, data=bytes(8))
-            cpu0 = time.process_time()
+            wakes0 = getattr(bus, "wakeups_sent", 0)
+            c0 = counters()
             t0 = time.perf_counter_ns()
             period_ns = int(burst * 1e9 / rate) if rate else 0
             for i in range(frames):
@@ -245,7 +297,8 @@ def run(channel: str, listeners: int, frames: int, rate: float | None, burst: in
                 msg.data[:8] = i.to_bytes(8, "little")
                 bus.send(msg)
             send_s = (time.perf_counter_ns() - t0) / 1e9
-            send_cpu_s = time.process_time() - cpu0
+            sender = per_frame(c0, counters(), frames)
+            wakes = getattr(bus, "wakeups_sent", 0) - wakes0
         finally:
             bus.shutdown()
         results = []
@@ -259,27 +312,56 @@ def run(channel: str, listeners: int, frames: int, rate: float | None, burst: in
     lat = sorted(x for r in results for x in r["lat_us"])
     return {
         "send_rate": frames / send_s,
-        "send_cpu_us": send_cpu_s / frames * 1e6,
-        "rx_cpu_us": [r["cpu_us_per_frame"] for r in results],
-        "per_sleep": [r["frames_per_sleep"] for r in results],
+        "sender": sender,
+        "wakeups_sent": wakes / frames if hasattr(bus, "wakeups_sent") else float("nan"),
+        "rx": [{k: r[k] for k in ("cpu_us", "wakeups", "forced", "rq_wait_us_per_wakeup",
+                                  "frames_per_sleep")} for r in results],
         "rx_rates": [r["rx_rate"] for r in results],
         "lost": [r["lost"] for r in results],
         "reordered": [r["reordered"] for r in results],
         "dropped_counted": [r["dropped_counted"] for r in results],
-        "p50": statistics.median(lat) if lat else float("nan"),
-        "p99": lat[int(0.99 * (len(lat) - 1))] if lat else float("nan"),
-        "max": lat[-1] if lat else float("nan"),
+        "p50": pct(lat, 0.5), "p90": pct(lat, 0.9), "p99": pct(lat, 0.99),
+        "p999": pct(lat, 0.999), "max": lat[-1] if lat else float("nan"),
+        "over_200us": sum(1 for x in lat if x > 200.0) / len(lat) if lat else float("nan"),
     }
+
+
+def joined(values: object, fmt: str) -> str:
+    return ", ".join(format(v, fmt) for v in values)  # type: ignore[attr-defined]
+
+
+def describe(res: dict) -> str:
+    """Counters of one run: sender, then each listener."""
+    s = res["sender"]
+    rx = res["rx"]
+    return (
+        f"CPU µs/frame: sender {s['cpu_us']:.1f}, listeners "
+        f"{joined((r['cpu_us'] for r in rx), '.1f')}; wake-ups/frame: sender "
+        f"{s['wakeups']:.3f} (sent {res['wakeups_sent']:.3f} wake-up datagrams/frame), "
+        f"listeners {joined((r['wakeups'] for r in rx), '.3f')}; preemptions/frame: "
+        f"sender {s['forced']:.3f}, listeners {joined((r['forced'] for r in rx), '.3f')}; "
+        f"run-queue wait µs/wake-up: sender {s['rq_wait_us_per_wakeup']:.0f}, listeners "
+        f"{joined((r['rq_wait_us_per_wakeup'] for r in rx), '.0f')}"
+    )
+
+
+def latency(res: dict) -> str:
+    return (
+        f"latency p50 {res['p50']:.0f} µs, p90 {res['p90']:.0f} µs, p99 {res['p99']:.0f} µs, "
+        f"p99.9 {res['p999']:.0f} µs, max {res['max']:.0f} µs, "
+        f"{res['over_200us']:.2%} over 200 µs"
+    )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--listen", metavar="CHANNEL", help=argparse.SUPPRESS)
     ap.add_argument("--raw-listen", nargs=2, metavar=("KIND", "PATH"), help=argparse.SUPPRESS)
+    ap.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--designs", action="store_true",
                     help="also flood the rejected alternatives (AF_UNIX datagram per frame "
                          "and listener; AF_UNIX stream per listener), at the socket level")
-    ap.add_argument("--frames", type=int, default=200_000)
+    ap.add_argument("--frames", type=int, default=100_000)
     ap.add_argument("--rate", type=float, default=40_000.0, help="paced rate, frames/s")
     ap.add_argument("--burst", type=int, default=4, help="frames per paced burst")
     ap.add_argument("--listeners", default="1,4")
@@ -287,6 +369,10 @@ def main() -> None:
                     help="run sender and listeners SCHED_FIFO at priority P (root), as the "
                          "rig's plant and ECU processes do; 0 (default) = normal policy")
     ap.add_argument("--paced-only", action="store_true", help="skip the flood runs")
+    ap.add_argument("--compare", metavar="REV",
+                    help="paced runs only, alternating between git revision REV's dbc/ and "
+                         "this tree's")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds of --compare")
     args = ap.parse_args()
     if args.listen:
         listen(args.listen, args.frames, idle_s=2.0, priority=args.rt_priority)
@@ -295,7 +381,11 @@ def main() -> None:
         raw_listen(args.raw_listen[0], args.raw_listen[1], args.frames, idle_s=2.0)
         return
     fine_timer_slack()
-    print(machine())
+    if not args.json:
+        print(machine())
+    if args.compare:
+        compare(args)
+        return
     # A private bus directory (inherited by the listener processes), removed at the end,
     # so that the rings the runs leave behind do not stay in the user's default one.
     scratch = tempfile.mkdtemp(prefix="ebench", dir="/dev/shm" if os.path.isdir("/dev/shm")
@@ -310,7 +400,7 @@ def main() -> None:
 def bench(args: argparse.Namespace) -> None:
     channel = f"bench{os.getpid()}"
     real_time(args.rt_priority)
-    if args.rt_priority:
+    if args.rt_priority and not args.json:
         print(f"policy: sender and listeners SCHED_FIFO priority {args.rt_priority}")
     for k in (int(x) for x in args.listeners.split(",")):
         flood = None if args.paced_only else run(channel, k, args.frames, None, 1,
@@ -320,19 +410,19 @@ def bench(args: argparse.Namespace) -> None:
                 f"flood  {k} listener(s), {args.frames} frames: send {flood['send_rate']:,.0f}/s, "
                 f"received {', '.join(f'{r:,.0f}' for r in flood['rx_rates'])} /s; "
                 f"lost {flood['lost']} (counted drops {flood['dropped_counted']}), "
-                f"reordered {flood['reordered']}; CPU per frame: sender "
-                f"{flood['send_cpu_us']:.1f} µs, listeners "
-                f"{', '.join(f'{c:.1f}' for c in flood['rx_cpu_us'])} µs"
+                f"reordered {flood['reordered']}; {describe(flood)}"
             )
+        load = os.getloadavg()[0]
         paced = run(channel, k, args.frames, args.rate, args.burst, args.rt_priority)
+        if args.json:
+            print(json.dumps({"listeners": k, "load": load, **paced}))
+            continue
         print(
             f"paced  {k} listener(s), {args.frames} frames at {args.rate:,.0f}/s "
-            f"(bursts of {args.burst}; achieved {paced['send_rate']:,.0f}/s): latency "
-            f"p50 {paced['p50']:.0f} µs, p99 {paced['p99']:.0f} µs, max {paced['max']:.0f} µs; "
-            f"lost {paced['lost']}, reordered {paced['reordered']}; CPU per frame: sender "
-            f"{paced['send_cpu_us']:.1f} µs, listeners "
-            f"{', '.join(f'{c:.1f}' for c in paced['rx_cpu_us'])} µs; frames per listener "
-            f"sleep {', '.join(f'{c:.1f}' for c in paced['per_sleep'])}"
+            f"(bursts of {args.burst}; achieved {paced['send_rate']:,.0f}/s; load average "
+            f"{load:.2f}): {latency(paced)}; lost {paced['lost']}, reordered "
+            f"{paced['reordered']}; {describe(paced)}; frames per listener wake-up "
+            f"{joined((r['frames_per_sleep'] for r in paced['rx']), '.1f')}"
         )
         for kind in ("dgram", "stream") if args.designs else ():
             alt = run_raw(kind, k, args.frames)
@@ -344,6 +434,48 @@ def bench(args: argparse.Namespace) -> None:
                 f"{', '.join(f'{c:.1f}' for c in alt['rx_cpu_us'])} µs"
             )
 
+
+def compare(args: argparse.Namespace) -> None:
+    """Paced runs alternating between REV's dbc/ and this tree's, each a child process of
+    this script (so both use this benchmark code), then the medians per design."""
+    root = Path(__file__).resolve().parents[1]
+    old = tempfile.mkdtemp(prefix="ebcmp")
+    try:
+        archive = subprocess.run(["git", "-C", str(root), "archive", args.compare, "dbc"],
+                                 check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", old], input=archive, check=True)
+        designs = {args.compare: old, "this tree": str(root)}
+        child = [sys.executable, __file__, "--json", "--paced-only", "--frames",
+                 str(args.frames), "--rate", str(args.rate), "--burst", str(args.burst),
+                 "--listeners", args.listeners, "--rt-priority", str(args.rt_priority)]
+        rows: dict[tuple[str, int], list[dict]] = {}
+        for rnd in range(args.rounds):
+            for name, src in designs.items():
+                out = subprocess.run(child, env={**os.environ, SRC_ENV: src}, check=True,
+                                     capture_output=True, text=True).stdout
+                for line in out.strip().splitlines():
+                    res = json.loads(line)
+                    rows.setdefault((name, res["listeners"]), []).append(res)
+                    print(f"round {rnd + 1}, {name}, {res['listeners']} listener(s), load "
+                          f"{res['load']:.2f}: {latency(res)}; lost {res['lost']}; "
+                          f"{describe(res)}", flush=True)
+    finally:
+        shutil.rmtree(old, ignore_errors=True)
+    print(f"medians over {args.rounds} interleaved rounds (paced {args.rate:,.0f}/s, bursts "
+          f"of {args.burst}, {args.frames} frames, SCHED_FIFO {args.rt_priority or 'off'}):")
+    for (name, k), runs in rows.items():
+        def med(get: Callable[[dict], float], runs: list[dict] = runs) -> float:
+            return statistics.median(get(r) for r in runs)
+
+        print(
+            f"  {name:>12}, {k} listener(s): p50 {med(lambda r: r['p50']):.0f} µs, p99 "
+            f"{med(lambda r: r['p99']):.0f} µs; CPU µs/frame sender "
+            f"{med(lambda r: r['sender']['cpu_us']):.1f}, listener mean "
+            f"{med(lambda r: statistics.mean(x['cpu_us'] for x in r['rx'])):.1f}; "
+            f"wake-ups/frame sender {med(lambda r: r['sender']['wakeups']):.3f}, listener "
+            f"mean {med(lambda r: statistics.mean(x['wakeups'] for x in r['rx'])):.3f}; "
+            f"loads {joined((r['load'] for r in runs), '.1f')}"
+        )
 
 if __name__ == "__main__":
     main()

@@ -380,3 +380,85 @@ def test_sleeping_receiver_that_just_joined_is_woken_by_the_first_frame(
         msg, woke = got[0]
         assert msg is not None and msg.arbitration_id == 0x77
         assert woke - sent < 5.0, f"woken after {woke - sent:.3f} s: by the backstop"
+
+
+def test_batch_read_wraps_around_the_end_of_the_ring(bus_dir: Path) -> None:
+    # 16 slots: frames 10..25 occupy slots 10..15 and then 0..9, so one read crosses the end.
+    with open_(ring_slots=16) as tx, open_() as rx:
+        for i in range(10):
+            tx.send(can.Message(arbitration_id=0x1, data=i.to_bytes(2, "little")))
+        assert len(drain(rx, 0.05)) == 10
+        for i in range(10, 26):
+            tx.send(can.Message(arbitration_id=0x2, data=i.to_bytes(2, "little")))
+        got = [int.from_bytes(m.data, "little") for m in drain(rx, 0.05)]
+        assert got == list(range(10, 26)) and rx.dropped_frames == 0
+
+
+def test_slot_being_overwritten_is_counted_not_delivered(bus_dir: Path) -> None:
+    # A full ring whose oldest slot the sender has begun to overwrite (busy mark stored,
+    # head not yet advanced): that frame is lost, exactly one drop, the rest arrive.
+    with open_(ring_slots=16) as tx, open_() as rx:
+        for i in range(16):
+            tx.send(can.Message(arbitration_id=0x1, data=bytes([i])))
+        tx._ring.words[layout.FIRST_SLOT_WORD] = layout.SEQ_BUSY  # slot of frame 0
+        assert [m.data[0] for m in drain(rx, 0.05)] == list(range(1, 16))
+        assert rx.dropped_frames == 1
+        tx.send(can.Message(arbitration_id=0x1, data=bytes([16])))  # completes that slot
+        assert [m.data[0] for m in drain(rx, 0.05)] == [16] and rx.dropped_frames == 1
+
+
+def test_frame_overwritten_while_being_copied_is_counted_not_delivered(
+    bus_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The sender laps the receiver between its copy of a run of slots and the check after
+    # it: the copied frame 0 looks intact, but its slot now holds frame 16.
+    import dbc.embedded.bus as bus_module
+
+    with open_(ring_slots=16) as tx, open_() as rx:
+        for i in range(16):
+            tx.send(can.Message(arbitration_id=0x1, data=bytes([i])))
+        lapped = []
+
+        def copy_then_lap(data: object) -> bytearray:
+            out = bytearray(data)  # type: ignore[call-overload]
+            if not lapped:
+                lapped.append(True)
+                tx.send(can.Message(arbitration_id=0x1, data=bytes([16])))
+            return out
+
+        monkeypatch.setattr(bus_module, "bytearray", copy_then_lap, raising=False)
+        got = [m.data[0] for m in drain(rx, 0.05)]
+        assert lapped and got == list(range(1, 17))
+        assert rx.dropped_frames == 1 and rx.dropped_by_peer() == {tx.endpoint_id: 1}
+
+
+def test_received_messages_equal_constructed_ones(bus_dir: Path) -> None:
+    import dbc.embedded.bus as bus_module
+
+    # The installed python-can has the slots the fast path knows, so the fast path is
+    # what this suite exercises; it must build what Message(...) builds.
+    assert bus_module._message is bus_module._message_fast
+    args = (1.5, 0x123, True, False, False, "t", 3, bytearray(b"abc"), True, True, True, False)
+    fast, slow = bus_module._message_fast(*args), can.Message(*args)
+    for name in bus_module._MESSAGE_FIELDS:
+        assert getattr(fast, name) == getattr(slow, name), name
+    assert fast.equals(slow, timestamp_delta=0.0) and type(fast.data) is bytearray
+    with open_() as tx, open_() as rx:
+        for _ in range(2):
+            tx.send(can.Message(arbitration_id=0x5, data=b"\x01\x02"))
+        a, b = drain(rx, 0.05)
+        a.data[0] = 0xFF  # each message owns its data
+        assert bytes(b.data) == b"\x01\x02" and type(a.data) is bytearray
+
+
+def test_one_wakeup_per_receiver_sleep(bus_dir: Path) -> None:
+    with open_() as tx, open_() as rx:
+        time.sleep(0.02)  # past the scan interval: tx's next send looks for new endpoints
+        assert rx.sleeps == 1  # announced asleep when it opened
+        tx.send(can.Message(arbitration_id=0x1))
+        tx.send(can.Message(arbitration_id=0x2))
+        assert tx.wakeups_sent == 1  # the second frame finds the same sleep answered
+        assert [m.arbitration_id for m in drain(rx, 0.0)] == [0x1, 0x2]
+        assert rx.sleeps == 2  # rings empty: announced a new sleep
+        tx.send(can.Message(arbitration_id=0x3))
+        assert tx.wakeups_sent == 2 and rx.recv(0.0) is not None

@@ -54,13 +54,16 @@ BACKSTOP_S: Final = 0.02
 #: senders while keeping per-sender order).
 BATCH: Final = 64
 
-_U64 = layout.U64
 _BODY = layout.SLOT_BODY
 _SEQ_BUSY = layout.SEQ_BUSY
 _HEADER_SIZE = layout.HEADER_SIZE
 _SLOT_SIZE = layout.SLOT_SIZE
-_HEAD_OFFSET = layout.HEAD_OFFSET
-_WAIT_GEN_OFFSET = layout.WAIT_GEN_OFFSET
+_FIXED = layout.SLOT_FIXED
+_DATA = layout.DATA_OFFSET
+_HEAD_WORD = layout.HEAD_WORD
+_WAIT_GEN_WORD = layout.WAIT_GEN_WORD
+_FIRST_SLOT_WORD = layout.FIRST_SLOT_WORD
+_SLOT_WORDS = layout.SLOT_WORDS
 
 #: flags byte -> (extended, remote, error, fd, brs, esi): one lookup per received frame
 #: instead of six bit tests and bool() calls.
@@ -71,6 +74,47 @@ _FLAG_TABLE: Final = tuple(
         bool(f & layout.FLAG_BRS), bool(f & layout.FLAG_ESI),
     )
     for f in range(256)
+)
+
+
+#: The attributes python-can 4.x's Message.__init__ sets. If Message has exactly these
+#: slots, received frames are built without running __init__ (which costs twice as much:
+#: keyword defaults, bytearray conversion, dlc logic); any other python-can version gets
+#: the ordinary constructor.
+_MESSAGE_FIELDS: Final = (
+    "timestamp", "arbitration_id", "is_extended_id", "is_remote_frame", "is_error_frame",
+    "channel", "dlc", "data", "is_fd", "is_rx", "bitrate_switch", "error_state_indicator",
+)
+
+
+def _message_fast(
+    timestamp: float, arbitration_id: int, is_extended_id: bool, is_remote_frame: bool,
+    is_error_frame: bool, channel: str, dlc: int, data: bytearray, is_fd: bool,
+    is_rx: bool, bitrate_switch: bool, error_state_indicator: bool,
+) -> Message:
+    """A Message equal to Message(...) with these positional arguments (data a bytearray
+    of its own), without calling __init__: the per-frame hot path of the receiver."""
+    msg = _new_message(Message)
+    msg.timestamp = timestamp
+    msg.arbitration_id = arbitration_id
+    msg.is_extended_id = is_extended_id
+    msg.is_remote_frame = is_remote_frame
+    msg.is_error_frame = is_error_frame
+    msg.channel = channel
+    msg.dlc = dlc
+    msg.data = data
+    msg.is_fd = is_fd
+    msg.is_rx = is_rx
+    msg.bitrate_switch = bitrate_switch
+    msg.error_state_indicator = error_state_indicator
+    return msg
+
+
+_new_message = Message.__new__
+_message = (
+    _message_fast
+    if set(getattr(Message, "__slots__", ())) - {"__weakref__"} == set(_MESSAGE_FIELDS)
+    else Message
 )
 
 
@@ -125,10 +169,12 @@ class EmbeddedBus(can.BusABC):
         self._asleep = False
         self._sleep_gen = 0
         self._dropped = 0
+        self._wakeups_sent = 0
         self._closed = False
 
         self._ring = OwnRing(self._dir, ring_slots)
         self._mm = self._ring.mm
+        self._words = self._ring.words
         self._mask = self._ring.mask
         self._head = 0
         self._sock_path = self._dir / f"{self._ring.endpoint_id}.sock"
@@ -142,7 +188,7 @@ class EmbeddedBus(can.BusABC):
             # Start announced as asleep: then the first frame makes fileno() readable even
             # for a user who waits on the descriptor before ever calling recv (asyncio).
             self._sleep_gen = 1
-            _U64.pack_into(self._mm, _WAIT_GEN_OFFSET, self._sleep_gen)
+            self._words[_WAIT_GEN_WORD] = self._sleep_gen
             self._asleep = True
             self._joined_s = time.time()
             self._ring.publish()
@@ -167,6 +213,19 @@ class EmbeddedBus(can.BusABC):
     def dropped_by_peer(self) -> dict[str, int]:
         """Losses per sender endpoint id (only senders still on the channel)."""
         return {p.endpoint_id: p.dropped for p in self._peers}
+
+    @property
+    def sleeps(self) -> int:
+        """Times this endpoint announced that it sleeps (at open, then in recv when the
+        rings are empty); a frame that follows costs each sender one wake-up datagram, so
+        frames received / sleeps is how many frames one wake-up delivered."""
+        return self._sleep_gen
+
+    @property
+    def wakeups_sent(self) -> int:
+        """Wake-up datagrams this endpoint sent to sleeping receivers (at most one per
+        receiver sleep and sender)."""
+        return self._wakeups_sent
 
     @property
     def endpoint_id(self) -> str:
@@ -196,27 +255,31 @@ class EmbeddedBus(can.BusABC):
             # by this very frame rather than by its backstop.
             self._rescan()
         mm = self._mm
+        words = self._words
         with self._tx_lock:
             stamp = time.time()  # under the lock: stamps grow along the ring (first_after)
             index = self._head
-            off = _HEADER_SIZE + (index & self._mask) * _SLOT_SIZE
-            _U64.pack_into(mm, off, _SEQ_BUSY)
-            _BODY.pack_into(mm, off + 8, stamp, msg.arbitration_id, flags, msg.dlc, length, data)
-            _U64.pack_into(mm, off, index)
+            slot = index & self._mask
+            seq_word = _FIRST_SLOT_WORD + slot * _SLOT_WORDS
+            words[seq_word] = _SEQ_BUSY
+            _BODY.pack_into(mm, _HEADER_SIZE + slot * _SLOT_SIZE + 8, stamp,
+                            msg.arbitration_id, flags, msg.dlc, length, data)
+            words[seq_word] = index
             self._head = index + 1
-            _U64.pack_into(mm, _HEAD_OFFSET, index + 1)
+            words[_HEAD_WORD] = index + 1
             # Full barrier between publishing the head and reading the receivers' sleep
             # announcements (on x86 a lock operation is one); the receiver does the mirror
             # image, so one of the two always sees the other's store.
             self._fence_lock.acquire()
             self._fence_lock.release()
             for peer in self._peers:
-                gen = _U64.unpack_from(peer.mm, _WAIT_GEN_OFFSET)[0]
+                gen = peer.words[_WAIT_GEN_WORD]
                 if gen and gen != peer.last_woken:
                     peer.last_woken = gen
                     self._wake(peer)
 
     def _wake(self, peer: PeerRing) -> None:
+        self._wakeups_sent += 1
         try:
             self._sock.sendto(b"\x00", peer.sock_path)
         except BlockingIOError:
@@ -325,7 +388,7 @@ class EmbeddedBus(can.BusABC):
         while self._poller.poll(0):
             self._sock.recv(64)
         self._sleep_gen += 1
-        _U64.pack_into(self._mm, _WAIT_GEN_OFFSET, self._sleep_gen)
+        self._words[_WAIT_GEN_WORD] = self._sleep_gen
         self._asleep = True
         # Mirror of the barrier in send(): our announcement is visible before we look at
         # the heads once more.
@@ -335,7 +398,7 @@ class EmbeddedBus(can.BusABC):
     def _wake_up(self) -> None:
         if self._asleep:
             self._asleep = False
-            _U64.pack_into(self._mm, _WAIT_GEN_OFFSET, 0)
+            self._words[_WAIT_GEN_WORD] = 0
 
     def _fill(self) -> bool:
         """Decode what the rings hold into the pending queue; True if it is non-empty."""
@@ -350,52 +413,71 @@ class EmbeddedBus(can.BusABC):
         return False
 
     def _read_ring(self, ring: PeerRing, is_rx: bool) -> None:
-        head = _U64.unpack_from(ring.mm, _HEAD_OFFSET)[0]
+        """Move up to BATCH frames of one ring into the pending queue, counting losses.
+
+        The run of slots is copied in one go and checked as a whole instead of a seqlock
+        read per slot: frame i is complete if i < head read *before* the copy (the sender
+        stores a slot's seq before it publishes the head), and the sender did not touch it
+        during the copy if i > head read *after* the copy - slots (it starts overwriting
+        frame i only once head = i + slots; x86 keeps stores and loads in order, so a copy
+        that saw such a write is followed by a head load that sees it too). Only frames
+        older than that need their own seq read again.
+        """
+        words = ring.words
+        slots = ring.slots
+        head = words[_HEAD_WORD]
         cursor = ring.cursor
-        if head - cursor > ring.slots:
-            lost = head - ring.slots - cursor
+        if head - cursor > slots:
+            lost = head - slots - cursor
             ring.dropped += lost
             self._dropped += lost
-            cursor = head - ring.slots
+            cursor = head - slots
         end = min(head, cursor + BATCH)
-        mm = ring.mm
+        if end <= cursor:
+            return
+        first = cursor & ring.mask
+        start = _HEADER_SIZE + first * _SLOT_SIZE
+        view = ring.view
+        if first + (end - cursor) <= slots:
+            buf = bytearray(view[start:start + (end - cursor) * _SLOT_SIZE])
+        else:  # the run wraps around the end of the ring
+            buf = bytearray(view[start:])
+            buf += view[_HEADER_SIZE:_HEADER_SIZE + (end - cursor - (slots - first)) * _SLOT_SIZE]
+        # Frames up to head - slots may be being overwritten (or have been) since the copy
+        # began: those are delivered only if their seq still holds their index now (the
+        # second read of a seqlock: the sender marks a slot busy before touching its body).
+        at_risk_to = words[_HEAD_WORD] - slots
         mask = ring.mask
         accept = self._accept
         fd = self._fd
         channel = self.channel
         append = self._pending.append
-        while cursor < end:
-            off = _HEADER_SIZE + (cursor & mask) * _SLOT_SIZE
-            seq = _U64.unpack_from(mm, off)[0]
-            if seq != cursor:
-                if seq == _SEQ_BUSY or seq > cursor:
-                    # Overwritten after we read the head: the sender lapped us.
-                    ring.dropped += 1
-                    self._dropped += 1
-                    cursor += 1
-                    continue
-                break  # not visible yet (cannot happen with ordered stores)
-            stamp, can_id, flags, dlc, length, data = _BODY.unpack_from(mm, off + 8)
-            if _U64.unpack_from(mm, off)[0] != cursor:
-                ring.dropped += 1
+        index = cursor
+        offset = _DATA
+        for seq, stamp, can_id, flags, dlc, length in _FIXED.iter_unpack(buf):
+            if seq != index or (
+                index <= at_risk_to
+                and words[_FIRST_SLOT_WORD + (index & mask) * _SLOT_WORDS] != index
+            ):
+                ring.dropped += 1  # the sender lapped us: this frame is lost
                 self._dropped += 1
-                cursor += 1
+                index += 1
+                offset += _SLOT_SIZE
                 continue
-            cursor += 1
+            index += 1
             extended, remote, error, is_fd, brs, esi = _FLAG_TABLE[flags]
-            if is_fd and not fd:
-                continue  # a classic socket does not see FD frames
-            if accept is not None and not any(
+            if (is_fd and not fd) or (accept is not None and not any(
                 (can_id & mask_) == want and (ext is None or ext == extended)
                 for want, mask_, ext in accept
-            ):
+            )):
+                # A classic socket does not see FD frames; filtered frames never become
+                # Messages.
+                offset += _SLOT_SIZE
                 continue
-            # Positional arguments: this is the per-frame hot path (python-can 4.x order:
-            # timestamp, arbitration_id, is_extended_id, is_remote_frame, is_error_frame,
-            # channel, dlc, data, is_fd, is_rx, bitrate_switch, error_state_indicator).
-            append(Message(stamp, can_id, extended, remote, error, channel, dlc,
-                           data[:length], is_fd, is_rx, brs, esi))
-        ring.cursor = cursor
+            append(_message(stamp, can_id, extended, remote, error, channel, dlc,
+                            buf[offset:offset + length], is_fd, is_rx, brs, esi))
+            offset += _SLOT_SIZE
+        ring.cursor = end
 
     # -- discovery -------------------------------------------------------------------
 

@@ -54,6 +54,8 @@ class OwnRing:
             layout.HEADER.pack_into(
                 self.mm, 0, layout.MAGIC, layout.VERSION, slots, os.getpid(), 0, time.time(), 0.0
             )
+            #: the file as 8-byte words (layout.WORD): head, sleep generation, slot seqs
+            self.words = memoryview(self.mm).cast("Q")
         except BaseException:
             os.close(self.fd)
             with contextlib.suppress(FileNotFoundError):
@@ -75,6 +77,7 @@ class OwnRing:
                 os.unlink(self.path)
         with contextlib.suppress(FileNotFoundError):
             os.unlink(self._tmp)
+        self.words.release()  # an mmap with exported views cannot be closed
         self.mm.close()
         os.close(self.fd)
 
@@ -104,6 +107,9 @@ class PeerRing:
                 )
             if not layout.valid_slots(slots) or size < layout.file_size(slots):
                 raise ValueError(f"{slots} slots in a file of {size} bytes")
+            #: the ring as bytes (for copying runs of slots) and as 8-byte words
+            self.view = memoryview(self.mm)[: layout.file_size(slots)]
+            self.words = self.view.cast("Q")
         except (ValueError, OSError) as exc:
             os.close(self.fd)
             raise EmbeddedBusError(
@@ -118,7 +124,7 @@ class PeerRing:
 
     def head(self) -> int:
         """Number of frames the owner has written so far."""
-        return int(layout.U64.unpack_from(self.mm, layout.HEAD_OFFSET)[0])
+        return int(self.words[layout.HEAD_WORD])
 
     def owner_dead(self) -> bool:
         """Whether the owner is gone (its lock is free)."""
@@ -143,6 +149,8 @@ class PeerRing:
         return lo
 
     def close(self) -> None:
+        self.words.release()  # an mmap with exported views cannot be closed
+        self.view.release()
         self.mm.close()
         os.close(self.fd)
 

@@ -50,6 +50,20 @@ U64 = struct.Struct("<Q")
 SLOT_BODY = struct.Struct("<dIBBBx64s")
 SLOT_SIZE: Final = U64.size + SLOT_BODY.size
 SEQ_BUSY: Final = 0xFFFF_FFFF_FFFF_FFFF
+#: A whole slot without its data bytes (seq, timestamp, id, flags, dlc, length): a
+#: receiver copies a run of slots at once and walks it with iter_unpack, then slices the
+#: data out of the copy (DATA_OFFSET) -- one C loop instead of two calls per slot.
+SLOT_FIXED = struct.Struct("<QdIBBBx64x")
+DATA_OFFSET: Final = 24
+
+# The header fields and every slot's seq are 8-byte aligned (192 = 24 * 8, 88 = 11 * 8), so
+# they are also read and written as words of a memoryview cast to "Q": one aligned 8-byte
+# load or store each (struct's "<Q" packs byte by byte), and a third of the cost.
+WORD: Final = 8
+WAIT_GEN_WORD: Final = WAIT_GEN_OFFSET // WORD
+HEAD_WORD: Final = HEAD_OFFSET // WORD
+FIRST_SLOT_WORD: Final = HEADER_SIZE // WORD
+SLOT_WORDS: Final = SLOT_SIZE // WORD
 
 FLAG_EXTENDED: Final = 0x01
 FLAG_REMOTE: Final = 0x02
