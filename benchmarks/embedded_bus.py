@@ -51,6 +51,8 @@ import can
 SRC_ENV = "EMBEDDED_BUS_BENCH_SRC"
 sys.path.insert(0, os.environ.get(SRC_ENV) or str(Path(__file__).resolve().parents[1]))
 _SEQ = struct.Struct("<Q")
+#: Frames of the warm-up phase carry this ID; listeners leave them out of every figure.
+WARMUP_ID = 0x101
 
 
 def counters() -> dict[str, float]:
@@ -108,6 +110,14 @@ def real_time(priority: int) -> None:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
 
+def normal_policy() -> None:
+    """Back to SCHED_OTHER once a process has its figures: a listener that has all its
+    frames then sorts and prints 100,000 latencies (~0.1 s of CPU); at real-time priority
+    that would hold off the listeners still waiting for the last burst."""
+    if os.sched_getscheduler(0) != os.SCHED_OTHER:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def listen(channel: str, frames: int, idle_s: float, priority: int = 0) -> None:
     """Listener process: receive until `frames` arrived or nothing came for idle_s.
 
@@ -125,6 +135,8 @@ def listen(channel: str, frames: int, idle_s: float, priority: int = 0) -> None:
     clock = time.time
     first = last = 0.0
     msg = bus.recv(idle_s + 5.0)  # the sender starts after every listener is ready
+    while msg is not None and msg.arbitration_id == WARMUP_ID:
+        msg = bus.recv(idle_s)
     c0 = counters()
     sleeps0 = getattr(bus, "sleeps", getattr(bus, "_sleep_gen", 0))
     try:
@@ -145,6 +157,7 @@ def listen(channel: str, frames: int, idle_s: float, priority: int = 0) -> None:
                 break
             msg = bus.recv(idle_s)
         c1 = counters()
+        normal_policy()
         lost += frames - expected  # frames at the end that never came
         dropped = bus.dropped_frames
         sleeps = getattr(bus, "sleeps", getattr(bus, "_sleep_gen", 0)) - sleeps0
@@ -264,7 +277,8 @@ def pct(lat: list[float], q: float) -> float:
 
 
 def run(channel: str, listeners: int, frames: int, rate: float | None, burst: int,
-        priority: int = 0) -> dict:
+        priority: int = 0, warmup: int = 0) -> dict:
+    """One test: `warmup` frames (ID WARMUP_ID, not measured), then `frames` measured."""
     procs = [
         subprocess.Popen(
             [sys.executable, __file__, "--listen", channel, "--frames", str(frames),
@@ -283,21 +297,31 @@ def run(channel: str, listeners: int, frames: int, rate: float | None, burst: in
             deadline = time.monotonic() + 5.0
             while bus.peer_count < listeners and time.monotonic() < deadline:
                 bus.recv(0.01)  # lets the bus rescan the directory
+            real_time(priority)
+            warm = can.Message(arbitration_id=WARMUP_ID, is_extended_id=False, data=bytes(8))
             msg = can.Message(arbitration_id=0x100, is_extended_id=False, data=bytes(8))
             wakes0 = getattr(bus, "wakeups_sent", 0)
             c0 = counters()
-            t0 = time.perf_counter_ns()
+            t0 = t1 = time.perf_counter_ns()
             period_ns = int(burst * 1e9 / rate) if rate else 0
-            for i in range(frames):
-                if rate and i % burst == 0:
-                    due = t0 + (i // burst) * period_ns
+            for j in range(-warmup, frames):
+                if rate and j % burst == 0:
+                    due = t0 + ((j + warmup) // burst) * period_ns
                     ahead_s = (due - time.perf_counter_ns()) / 1e9
                     if ahead_s > 0:
                         time.sleep(ahead_s)  # not a spin: the sender must leave CPU to listeners
-                msg.data[:8] = i.to_bytes(8, "little")
+                if j < 0:
+                    bus.send(warm)
+                    continue
+                if j == 0:  # the measured part starts
+                    wakes0 = getattr(bus, "wakeups_sent", 0)
+                    c0 = counters()
+                    t1 = time.perf_counter_ns()
+                msg.data[:8] = j.to_bytes(8, "little")
                 bus.send(msg)
-            send_s = (time.perf_counter_ns() - t0) / 1e9
+            send_s = (time.perf_counter_ns() - t1) / 1e9
             sender = per_frame(c0, counters(), frames)
+            normal_policy()
             wakes = getattr(bus, "wakeups_sent", 0) - wakes0
         finally:
             bus.shutdown()
@@ -364,6 +388,9 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100_000)
     ap.add_argument("--rate", type=float, default=40_000.0, help="paced rate, frames/s")
     ap.add_argument("--burst", type=int, default=4, help="frames per paced burst")
+    ap.add_argument("--warmup", type=int, default=4000,
+                    help="paced frames sent first and left out of the figures (a receiver "
+                         "maps a new sender's ring on its first frames)")
     ap.add_argument("--listeners", default="1,4")
     ap.add_argument("--rt-priority", type=int, default=0, metavar="P",
                     help="run sender and listeners SCHED_FIFO at priority P (root), as the "
@@ -413,13 +440,15 @@ def bench(args: argparse.Namespace) -> None:
                 f"reordered {flood['reordered']}; {describe(flood)}"
             )
         load = os.getloadavg()[0]
-        paced = run(channel, k, args.frames, args.rate, args.burst, args.rt_priority)
+        paced = run(channel, k, args.frames, args.rate, args.burst, args.rt_priority,
+                    args.warmup)
         if args.json:
             print(json.dumps({"listeners": k, "load": load, **paced}))
             continue
         print(
             f"paced  {k} listener(s), {args.frames} frames at {args.rate:,.0f}/s "
-            f"(bursts of {args.burst}; achieved {paced['send_rate']:,.0f}/s; load average "
+            f"after {args.warmup} warm-up frames (bursts of {args.burst}; achieved "
+            f"{paced['send_rate']:,.0f}/s; load average "
             f"{load:.2f}): {latency(paced)}; lost {paced['lost']}, reordered "
             f"{paced['reordered']}; {describe(paced)}; frames per listener wake-up "
             f"{joined((r['frames_per_sleep'] for r in paced['rx']), '.1f')}"
@@ -447,6 +476,7 @@ def compare(args: argparse.Namespace) -> None:
         designs = {args.compare: old, "this tree": str(root)}
         child = [sys.executable, __file__, "--json", "--paced-only", "--frames",
                  str(args.frames), "--rate", str(args.rate), "--burst", str(args.burst),
+                 "--warmup", str(args.warmup),
                  "--listeners", args.listeners, "--rt-priority", str(args.rt_priority)]
         rows: dict[tuple[str, int], list[dict]] = {}
         for rnd in range(args.rounds):
