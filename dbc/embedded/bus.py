@@ -167,6 +167,9 @@ class EmbeddedBus(can.BusABC):
         self._suspect = False
         self._receiving = False
         self._asleep = False
+        #: whether the wake-up socket may hold datagrams recv has not consumed (then
+        #: _announce_sleep drains them, so that fileno() stops being readable)
+        self._unread_wakeups = True
         self._sleep_gen = 0
         self._dropped = 0
         self._wakeups_sent = 0
@@ -281,7 +284,19 @@ class EmbeddedBus(can.BusABC):
     def _wake(self, peer: PeerRing) -> None:
         self._wakeups_sent += 1
         try:
-            self._sock.sendto(b"\x00", peer.sock_path)
+            # A socket connected to the peer once: send() then skips the path lookup
+            # sendto() does every time (measured: 2.4 instead of 3.4 µs with the recv).
+            sock = peer.wake_sock
+            if sock is None:
+                sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+                sock.setblocking(False)
+                try:
+                    sock.connect(peer.sock_path)
+                except OSError:
+                    sock.close()
+                    raise
+                peer.wake_sock = sock
+            sock.send(b"\x00")
         except BlockingIOError:
             pass  # its socket queue is full of wake-ups: it will run anyway
         except (ConnectionRefusedError, FileNotFoundError):
@@ -368,9 +383,19 @@ class EmbeddedBus(can.BusABC):
                 if wait_s <= 0:
                     # Stay announced: a sender makes fileno() readable with its next frame.
                     return None
-            self._poller.poll(wait_s * 1e3)
-            if self._closed:  # shut down by another thread while we slept
+            if self._poller.poll(wait_s * 1e3):
+                if self._closed:  # shut down by another thread while we slept
+                    return None
+                # Take the wake-up now (poll said it is there: no poll(0) to find out).
+                # Another sender's wake-up for the same sleep, if any, makes the next
+                # poll return at once; that costs what draining it here would.
+                with contextlib.suppress(BlockingIOError):
+                    self._sock.recv(64)
+            elif self._closed:
                 return None
+            # Either way the socket held no more than that: the next _announce_sleep
+            # need not look (a late wake-up only makes the next poll return early).
+            self._unread_wakeups = False
             self._wake_up()
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
@@ -379,14 +404,17 @@ class EmbeddedBus(can.BusABC):
     def _announce_sleep(self) -> None:
         """Tell senders we are about to sleep, so that the next frame sends a wake-up.
 
-        Wake-ups are drained only here, when the rings are empty, so that fileno() stays
-        readable as long as frames are waiting (what an asyncio Notifier relies on). A
-        sleep generation that no sender has answered yet is kept as it is.
+        Wake-ups are drained here, when the rings are empty, so that fileno() stays
+        readable as long as frames are waiting (what an asyncio Notifier relies on); a
+        blocking recv takes the one that woke it itself. A sleep generation that no
+        sender has answered yet is kept as it is.
         """
         if self._asleep and not self._poller.poll(0):
             return
-        while self._poller.poll(0):
-            self._sock.recv(64)
+        if self._unread_wakeups:
+            while self._poller.poll(0):
+                self._sock.recv(64)
+        self._unread_wakeups = True  # senders may answer the sleep announced now
         self._sleep_gen += 1
         self._words[_WAIT_GEN_WORD] = self._sleep_gen
         self._asleep = True

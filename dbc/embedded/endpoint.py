@@ -12,6 +12,7 @@ import contextlib
 import mmap
 import os
 import secrets
+import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -121,6 +122,8 @@ class PeerRing:
         self.cursor = 0
         self.last_woken = 0
         self.dropped = 0
+        #: datagram socket connected to the owner's wake-up socket, made on first use
+        self.wake_sock: socket.socket | None = None
 
     def head(self) -> int:
         """Number of frames the owner has written so far."""
@@ -149,6 +152,8 @@ class PeerRing:
         return lo
 
     def close(self) -> None:
+        if self.wake_sock is not None:
+            self.wake_sock.close()
         self.words.release()  # an mmap with exported views cannot be closed
         self.view.release()
         self.mm.close()
