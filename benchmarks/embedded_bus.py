@@ -20,7 +20,7 @@ ones (preemptions), and the run-queue wait per wake-up (time runnable but not ru
 scheduling latency other processes cause). The sender also reports the wake-up datagrams
 it sent per frame, listeners the frames one wake-up delivered.
 
---compare REV runs the paced test alternately on `git archive REV dbc` and on this tree,
+--compare REV runs the tests alternately on `git archive REV dbc` and on this tree,
 --rounds times, each in a fresh process, so both designs see the same box load.
 """
 
@@ -397,8 +397,8 @@ def main() -> None:
                          "rig's plant and ECU processes do; 0 (default) = normal policy")
     ap.add_argument("--paced-only", action="store_true", help="skip the flood runs")
     ap.add_argument("--compare", metavar="REV",
-                    help="paced runs only, alternating between git revision REV's dbc/ and "
-                         "this tree's")
+                    help="alternate the runs between git revision REV's dbc/ and this "
+                         "tree's, --rounds times, then print medians")
     ap.add_argument("--rounds", type=int, default=3, help="rounds of --compare")
     args = ap.parse_args()
     if args.listen:
@@ -432,7 +432,10 @@ def bench(args: argparse.Namespace) -> None:
     for k in (int(x) for x in args.listeners.split(",")):
         flood = None if args.paced_only else run(channel, k, args.frames, None, 1,
                                                  args.rt_priority)
-        if flood is not None:
+        if flood is not None and args.json:
+            print(json.dumps({"mode": "flood", "listeners": k, "load": os.getloadavg()[0],
+                              **flood}))
+        elif flood is not None:
             print(
                 f"flood  {k} listener(s), {args.frames} frames: send {flood['send_rate']:,.0f}/s, "
                 f"received {', '.join(f'{r:,.0f}' for r in flood['rx_rates'])} /s; "
@@ -443,7 +446,7 @@ def bench(args: argparse.Namespace) -> None:
         paced = run(channel, k, args.frames, args.rate, args.burst, args.rt_priority,
                     args.warmup)
         if args.json:
-            print(json.dumps({"listeners": k, "load": load, **paced}))
+            print(json.dumps({"mode": "paced", "listeners": k, "load": load, **paced}))
             continue
         print(
             f"paced  {k} listener(s), {args.frames} frames at {args.rate:,.0f}/s "
@@ -465,8 +468,8 @@ def bench(args: argparse.Namespace) -> None:
 
 
 def compare(args: argparse.Namespace) -> None:
-    """Paced runs alternating between REV's dbc/ and this tree's, each a child process of
-    this script (so both use this benchmark code), then the medians per design."""
+    """Runs alternating between REV's dbc/ and this tree's, each a child process of this
+    script (so both use this benchmark code), then the medians per design and test."""
     root = Path(__file__).resolve().parents[1]
     old = tempfile.mkdtemp(prefix="ebcmp")
     try:
@@ -474,31 +477,34 @@ def compare(args: argparse.Namespace) -> None:
                                  check=True, capture_output=True).stdout
         subprocess.run(["tar", "-x", "-C", old], input=archive, check=True)
         designs = {args.compare: old, "this tree": str(root)}
-        child = [sys.executable, __file__, "--json", "--paced-only", "--frames",
+        child = [sys.executable, __file__, "--json", "--frames",
                  str(args.frames), "--rate", str(args.rate), "--burst", str(args.burst),
                  "--warmup", str(args.warmup),
-                 "--listeners", args.listeners, "--rt-priority", str(args.rt_priority)]
-        rows: dict[tuple[str, int], list[dict]] = {}
+                 "--listeners", args.listeners, "--rt-priority", str(args.rt_priority),
+                 *(["--paced-only"] if args.paced_only else [])]
+        rows: dict[tuple[str, str, int], list[dict]] = {}
         for rnd in range(args.rounds):
             for name, src in designs.items():
                 out = subprocess.run(child, env={**os.environ, SRC_ENV: src}, check=True,
                                      capture_output=True, text=True).stdout
                 for line in out.strip().splitlines():
                     res = json.loads(line)
-                    rows.setdefault((name, res["listeners"]), []).append(res)
-                    print(f"round {rnd + 1}, {name}, {res['listeners']} listener(s), load "
+                    rows.setdefault((name, res["mode"], res["listeners"]), []).append(res)
+                    print(f"round {rnd + 1}, {name}, {res['mode']}, {res['listeners']} "
+                          f"listener(s), load "
                           f"{res['load']:.2f}: {latency(res)}; lost {res['lost']}; "
                           f"{describe(res)}", flush=True)
     finally:
         shutil.rmtree(old, ignore_errors=True)
-    print(f"medians over {args.rounds} interleaved rounds (paced {args.rate:,.0f}/s, bursts "
-          f"of {args.burst}, {args.frames} frames, SCHED_FIFO {args.rt_priority or 'off'}):")
-    for (name, k), runs in rows.items():
+    print(f"medians over {args.rounds} interleaved rounds (flood, and paced "
+          f"{args.rate:,.0f}/s in bursts of {args.burst}; {args.frames} frames; SCHED_FIFO "
+          f"{args.rt_priority or 'off'}); latency of a flood is queueing, not a figure:")
+    for (name, mode, k), runs in sorted(rows.items(), key=lambda kv: kv[0][1]):
         def med(get: Callable[[dict], float], runs: list[dict] = runs) -> float:
             return statistics.median(get(r) for r in runs)
 
         print(
-            f"  {name:>12}, {k} listener(s): p50 {med(lambda r: r['p50']):.0f} µs, p99 "
+            f"  {name:>12}, {mode}, {k} listener(s): p50 {med(lambda r: r['p50']):.0f} µs, p99 "
             f"{med(lambda r: r['p99']):.0f} µs; CPU µs/frame sender "
             f"{med(lambda r: r['sender']['cpu_us']):.1f}, listener mean "
             f"{med(lambda r: statistics.mean(x['cpu_us'] for x in r['rx'])):.1f}; "
