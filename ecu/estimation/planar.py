@@ -4,11 +4,20 @@ State x = [vx, vy, γ, Fy_FL, Fy_FR, Fy_RL, Fy_RR] (m/s, m/s, rad/s, N; tyre lat
 in the wheel frame). Every function takes a stack of states of shape (N, 7) so all sigma
 points go through one numpy call; everything that does not depend on the state is computed
 once per step in `ModelInputs` (numpy on 15×4 arrays is call-overhead-bound).
+
+Speed (benchmarks/estimation_step.py): every quantity of f and h that is *affine* in the
+state — the wheel-hub velocities u_i = vx − y_i γ, w_i = vy + x_i γ, the wheel-plane speed
+v_w,i = u_i cos δ_i + w_i sin δ_i and the body-frame force sums ΣX, ΣY, Mz (affine in the
+lateral-force states) — comes out of one matrix product X @ A + b per call, with A and b
+built once per step in `ModelInputs`. That replaces ~30 elementwise numpy calls on (15, 4)
+arrays (≈1 µs each, almost all of it call overhead) by two. The arithmetic is the same up to
+the order of the roundings (see tests/test_est_golden.py for the tolerance).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from enum import IntEnum
 
 import numpy as np
@@ -35,65 +44,148 @@ N_STATES = 7
 FY = slice(S.FY_FL, S.FY_RR + 1)
 _MAX_SLIP = 0.99  # Dugoff's (1 - |s|) vanishes at |s| = 1
 
+# Columns of the per-step affine map of f: Y = X @ A + b, A of shape (7, 28).
+_U = slice(0, 4)  # u_i = vx − y_i γ (hub velocity along the body x axis)
+_W = slice(4, 8)  # w_i = vy + x_i γ
+_VW = slice(8, 12)  # v_w,i = u_i cos δ_i + w_i sin δ_i
+_ACC = slice(12, 15)  # ΣX/m, ΣY/m, Mz/Iz (no quadratic terms)
+_R = 15  # γ itself, for the measurement map
+_NUM = slice(16, 20)  # u_i tan δ_i − w_i, numerator of tan α_i when u_i ≥ v_min
+_DEN = slice(20, 24)  # u_i + w_i tan δ_i, its denominator
+_SLIP_NUM = slice(24, 28)  # R ω_i − v_w,i, numerator of the slip ratio
+_N_MAP = 28
+# The measurement map is a column selection of A: ax = ΣX/m (− drag), ay = ΣY/m, γ, and
+# R ω_i = gain_i v_w,i.
+_H_COLS = np.array([12, 13, _R, 8, 9, 10, 11])
+_COUPLING_SIGN = np.array([-1.0, 1.0])  # of vx γ, vy γ in v̇y, v̇x
+
+
+def _affine_basis(x_pos: list[float], y_pos: list[float], m: float, iz: float) -> Array:
+    """B (7, 7·28) with A = [1, cos δ_f, sin δ_f, tan δ_f, cos δ_r, sin δ_r, tan δ_r] @ B
+    the affine map of f (columns as _U ... _SLIP_NUM, rows the states)."""
+    B = np.zeros((7, N_STATES, _N_MAP))
+    ONE = 0
+    B[ONE, 2, _R] = 1.0
+    for i in range(4):
+        x, y = x_pos[i], y_pos[i]
+        c, s, t = (1, 2, 3) if i < 2 else (4, 5, 6)  # basis index of cos, sin, tan δ_i
+        B[ONE, 0, i] = 1.0  # u = vx − y γ
+        B[ONE, 2, i] = -y
+        B[ONE, 1, 4 + i] = 1.0  # w = vy + x γ
+        B[ONE, 2, 4 + i] = x
+        B[c, 0, 8 + i] = 1.0  # v_w = vx cos + vy sin + γ (x sin − y cos)
+        B[s, 1, 8 + i] = 1.0
+        B[s, 2, 8 + i] = x
+        B[c, 2, 8 + i] = -y
+        B[s, 3 + i, 12] = -1.0 / m  # ΣX/m ∋ −Fy_i sin δ_i / m
+        B[c, 3 + i, 13] = 1.0 / m  # ΣY/m ∋ Fy_i cos δ_i / m
+        B[c, 3 + i, 14] = x / iz  # Mz/Iz ∋ Fy_i (x cos δ_i + y sin δ_i) / Iz
+        B[s, 3 + i, 14] = y / iz
+        B[t, 0, 16 + i] = 1.0  # u tan − w = vx tan − vy − γ (y tan + x)
+        B[ONE, 1, 16 + i] = -1.0
+        B[t, 2, 16 + i] = -y
+        B[ONE, 2, 16 + i] = -x
+        B[ONE, 0, 20 + i] = 1.0  # u + w tan = vx + vy tan + γ (x tan − y)
+        B[t, 1, 20 + i] = 1.0
+        B[t, 2, 20 + i] = x
+        B[ONE, 2, 20 + i] = -y
+        B[:, :3, 24 + i] = -B[:, :3, 8 + i]  # R ω − v_w (R ω is the offset)
+    return B.reshape(7, N_STATES * _N_MAP)
+
+
+def _floats(a: Sequence[float] | Array) -> list[float]:
+    return a.tolist() if isinstance(a, np.ndarray) else [float(v) for v in a]
+
 
 class ModelInputs:
     """Exogenous inputs of one step (FL, FR, RL, RR order for arrays of four) and the
     state-independent quantities derived from them.
 
-    Built once per step from arrays of four: the derived quantities are computed on Python
-    floats (a numpy call on a 4-vector costs ~0.5-1 µs, the float arithmetic a few tens of
-    ns) and packed into one array each for the (2n+1)-point broadcasts of f and h."""
+    Built once per step from sequences of four: the derived quantities are computed on
+    Python floats (a numpy call on a 4-vector costs ~0.5-1 µs, the float arithmetic a few
+    tens of ns), packed into one (10, 4) array whose rows are the per-wheel constants of the
+    (2n+1)-point broadcasts, and into the affine maps of f and h."""
 
-    def __init__(self, model: PlanarModel, delta: float, fx: Array, fz: Array, mu: Array,
-                 wheel_speed: Array, c_alpha: Array, c_x: Array,
-                 delta_rear: float = 0.0) -> None:
+    def __init__(self, model: PlanarModel, delta: float, fx: Sequence[float] | Array,
+                 fz: Sequence[float] | Array, mu: Sequence[float] | Array,
+                 wheel_speed: Sequence[float] | Array, c_alpha: Sequence[float] | Array,
+                 c_x: Sequence[float] | Array, delta_rear: float = 0.0) -> None:
+        fxl, fzl, mul = _floats(fx), _floats(fz), _floats(mu)
+        wsl, cal, cxl = _floats(wheel_speed), _floats(c_alpha), _floats(c_x)
         self.delta = delta  # rad, front road-wheel angle
         self.delta_rear = delta_rear  # rad, rear road-wheel angle (roll steer)
-        self.fx = fx  # N, longitudinal tyre forces (wheel frame) from motor/brake torque
-        self.fz = fz  # N, vertical loads
-        self.mu = mu  # 1, friction estimate per wheel
-        self.wheel_speed = wheel_speed  # rad/s (NaN where unknown)
-        self.c_alpha = c_alpha  # N/rad, cornering stiffness per wheel at its load
-        self.c_x = c_x  # N, longitudinal slip stiffness per wheel at its load
         cd, sd, td = math.cos(delta), math.sin(delta), math.tan(delta)
         cr, sr, tr = math.cos(delta_rear), math.sin(delta_rear), math.tan(delta_rear)
-        self.cos_d = np.array([cd, cd, cr, cr])
-        self.sin_d = np.array([sd, sd, sr, sr])
-        self.tan_d = np.array([td, td, tr, tr])
-        f0, f1, f2, f3 = fx.tolist()
-        xf, _, xr, _ = model.x_list
-        yl, yr, yl2, yr2 = model.y_list
-        # Body-frame sums are affine in the lateral-force states:
-        # [ΣX, ΣY, Mz] = const + Fy @ G, with Mz = Σ (x_i Y_i − y_i X_i). The rear wheels
-        # are steered by roll steer only (delta_rear).
-        fxc0, fxc1, fxs0, fxs1 = f0 * cd, f1 * cd, f0 * sd, f1 * sd
-        fxc2, fxc3, fxs2, fxs3 = f2 * cr, f3 * cr, f2 * sr, f3 * sr
-        self.force_const = np.array([
-            fxc0 + fxc1 + fxc2 + fxc3,
-            fxs0 + fxs1 + fxs2 + fxs3,
-            (fxs0 + fxs1) * xf + (fxs2 + fxs3) * xr
-            - (fxc0 * yl + fxc1 * yr + fxc2 * yl2 + fxc3 * yr2)])
-        self.force_gain = np.array([[-sd, cd, cd * xf + sd * yl],
-                                    [-sd, cd, cd * xf + sd * yr],
-                                    [-sr, cr, cr * xr + sr * yl2],
-                                    [-sr, cr, cr * xr + sr * yr2]])
-        rw = model.R * wheel_speed
-        self.rw = rw
-        self.known = np.isfinite(wheel_speed)
-        self.all_known = bool(self.known.all())
-        v_min = model.v_min
-        self.rw_den = np.array([max(abs(v), v_min) for v in rw.tolist()])
+        cos_l, sin_l, tan_l = [cd, cd, cr, cr], [sd, sd, sr, sr], [td, td, tr, tr]
+        R, v_min = model.R, model.v_min
+        rw = [R * w for w in wsl]
+        known = [math.isfinite(w) for w in wsl]
+        self.all_known = all(known)
+        rw_den = [max(abs(v), v_min) for v in rw]
         fallback, gain = [], []
-        for f, c in zip((f0, f1, f2, f3), c_x.tolist(), strict=True):
+        for f, c in zip(fxl, cxl, strict=True):
             q = f / max(c, 1.0)
             fallback.append(min(max(q, -0.1), 0.1))
             s_lin = min(max(q, -0.05), 0.05)
             # Inverse of the slip definition: driving Rω = v/(1-s), braking Rω = v(1+s).
             gain.append(1.0 / (1.0 - s_lin) if s_lin >= 0.0 else 1.0 + s_lin)
-        self.slip_fallback = np.array(fallback)
-        self.speed_gain = np.array(gain)
-        self.mu_fz_half = np.array([0.5 * m * max(z, 0.0)
-                                    for m, z in zip(mu.tolist(), fz.tolist(), strict=True)])
+        mu_fz_half = [0.5 * m * max(z, 0.0) for m, z in zip(mul, fzl, strict=True)]
+        # Python-float copies for the single-state path (wheel_slips) and for callers.
+        self.cos_l, self.sin_l, self.tan_l = cos_l, sin_l, tan_l
+        self.rw_l, self.rw_den_l, self.known_l = rw, rw_den, known
+        self.slip_fallback_l, self.speed_gain_l = fallback, gain
+        # One array for the per-wheel rows the (2n+1)-point broadcasts of f need.
+        rows = np.array([tan_l, rw, rw_den, fallback, mu_fz_half, cxl, cal,
+                         [abs(v) for v in fallback]])
+        self.tan_d, self.rw, self.rw_den, self.slip_fallback = rows[0], rows[1], rows[2], rows[3]
+        self.slip_fallback_abs = rows[7]
+        self.mu_fz_half = rows[4]  # N, μ Fz / 2
+        self.c_x = rows[5]  # N, longitudinal slip stiffness per wheel at its load
+        self.c_alpha = rows[6]  # N/rad, cornering stiffness per wheel at its load
+        self.fx = np.asarray(fx, dtype=float)  # N, longitudinal tyre forces (wheel frame)
+        self.fz = np.asarray(fz, dtype=float)  # N, vertical loads
+        self.mu = np.asarray(mu, dtype=float)  # 1, friction estimate per wheel
+        self.wheel_speed = np.asarray(wheel_speed, dtype=float)  # rad/s (NaN where unknown)
+        self.known = np.isfinite(self.wheel_speed)
+
+        # Body-frame sums are affine in the lateral-force states:
+        # [ΣX, ΣY, Mz] = const + Fy @ G, with Mz = Σ (x_i Y_i − y_i X_i), G row i =
+        # [−sin δ_i, cos δ_i, x_i cos δ_i + y_i sin δ_i]. The rear wheels are steered by roll
+        # steer only (delta_rear).
+        xl, yl = model.x_list, model.y_list
+        inv_m, inv_iz = 1.0 / model.m, 1.0 / model.iz
+        fxc = [f * c for f, c in zip(fxl, cos_l, strict=True)]
+        fxs = [f * s for f, s in zip(fxl, sin_l, strict=True)]
+        sum_x = fxc[0] + fxc[1] + fxc[2] + fxc[3]
+        sum_y = fxs[0] + fxs[1] + fxs[2] + fxs[3]
+        mz = ((fxs[0] + fxs[1]) * xl[0] + (fxs[2] + fxs[3]) * xl[2]
+              - (fxc[0] * yl[0] + fxc[1] * yl[1] + fxc[2] * yl[2] + fxc[3] * yl[3]))
+        # Every entry of A is linear in (1, cos δ_f, sin δ_f, tan δ_f, cos δ_r, sin δ_r,
+        # tan δ_r): one vector-matrix product with the model's basis builds it.
+        A = np.dot(np.array([1.0, cd, sd, td, cr, sr, tr]), model.f_map_basis)
+        A = A.reshape(N_STATES, _N_MAP)
+        self.f_map = A
+        b = np.zeros(_N_MAP)
+        b[12:15] = sum_x * inv_m, sum_y * inv_m, mz * inv_iz
+        b[_SLIP_NUM] = rw  # NaN where the wheel speed is unknown (replaced in slip_abs)
+        self.f_offset = b
+        H = A[:, _H_COLS]
+        H[:, 3:] *= gain
+        self.h_map = H
+        self.h_offset = b[_H_COLS]  # the wheel columns have no offset
+
+    @property
+    def cos_d(self) -> Array:
+        return np.array(self.cos_l)
+
+    @property
+    def sin_d(self) -> Array:
+        return np.array(self.sin_l)
+
+    @property
+    def speed_gain(self) -> Array:
+        """1, R ω / v_w that the linear slip of Fx/Cx needs."""
+        return np.array(self.speed_gain_l)
 
 
 class PlanarModel:
@@ -117,6 +209,7 @@ class PlanarModel:
         self._lat_f_k = v.cg_height * v.cg_to_rear_axle / (v.track_front * L)
         self._lat_r_k = v.cg_height * v.cg_to_front_axle / (v.track_rear * L)
         self.aero = 0.5 * v.air_density * v.drag_coefficient * v.frontal_area
+        self._aero_m = self.aero / self.m
         self.v_min = params.ukf.min_speed
         self.sigma_rel = params.ukf.relaxation_length
         self.freeze = params.ukf.force_freeze_speed
@@ -133,30 +226,43 @@ class PlanarModel:
         self._fz_static_list: list[float] = self.fz_static.tolist()
         # c_alpha_static / shape_static per wheel, the load-independent factor.
         self._c_alpha_k: list[float] = (self.c_alpha_static / self._shape_static).tolist()
+        # The state-independent part of the affine maps (ModelInputs fills in the rest).
+        self.f_map_basis = _affine_basis(self.x_list, self.y_list, self.m, self.iz)
 
-    def inputs(self, delta: float, fx: Array, fz: Array, mu: Array, wheel_speed: Array,
-               c_alpha: Array, c_x: Array, delta_rear: float = 0.0) -> ModelInputs:
+    def inputs(self, delta: float, fx: Sequence[float] | Array, fz: Sequence[float] | Array,
+               mu: Sequence[float] | Array, wheel_speed: Sequence[float] | Array,
+               c_alpha: Sequence[float] | Array, c_x: Sequence[float] | Array,
+               delta_rear: float = 0.0) -> ModelInputs:
         return ModelInputs(self, delta, fx, fz, mu, wheel_speed, c_alpha, c_x, delta_rear)
 
     # -- loads and stiffnesses -------------------------------------------------------------
-    def vertical_loads(self, ax: float, ay: float) -> Array:
-        """Quasi-static loads (algorithms.md §1) from measured specific forces; ≥ 0."""
+    def vertical_loads_list(self, ax: float, ay: float) -> list[float]:
+        """`vertical_loads` as Python floats."""
         lon = self.m * ax * self._lon_k
         lat_f = self.m * ay * self._lat_f_k
         lat_r = self.m * ay * self._lat_r_k
         s0, s1, s2, s3 = self._fz_static_list
         # max(x, 0.0) keeps a NaN (as np.maximum does): 0.0 > NaN is False.
-        return np.array([max(s0 + (-lon - lat_f), 0.0), max(s1 + (-lon + lat_f), 0.0),
-                         max(s2 + (lon - lat_r), 0.0), max(s3 + (lon + lat_r), 0.0)])
+        return [max(s0 + (-lon - lat_f), 0.0), max(s1 + (-lon + lat_f), 0.0),
+                max(s2 + (lon - lat_r), 0.0), max(s3 + (lon + lat_r), 0.0)]
+
+    def vertical_loads(self, ax: float, ay: float) -> Array:
+        """Quasi-static loads (algorithms.md §1) from measured specific forces; ≥ 0."""
+        return np.array(self.vertical_loads_list(ax, ay))
+
+    def cornering_stiffness_list(self, fz: Sequence[float], scale_front: float,
+                                 scale_rear: float) -> list[float]:
+        """`cornering_stiffness` as Python floats."""
+        k = self._shape_k
+        c = self._c_alpha_k
+        return [c[i] * math.sin(2.0 * math.atan(z / k)) * (scale_front if i < 2 else scale_rear)
+                for i, z in enumerate(fz)]
 
     def cornering_stiffness(self, fz: Array, axle_scale: Array) -> Array:
         """Per-wheel cornering stiffness [N/rad]: reference value at static load, PAC2002
         load shape sin(2 atan(Fz/(PKY2 Fz0))), times the estimated axle scale (front, rear)."""
-        k = self._shape_k
-        sf, sr = float(axle_scale[0]), float(axle_scale[1])
-        c = self._c_alpha_k
-        return np.array([c[i] * math.sin(2.0 * math.atan(z / k)) * (sf if i < 2 else sr)
-                         for i, z in enumerate(fz.tolist())])
+        return np.array(self.cornering_stiffness_list(
+            np.asarray(fz, dtype=float).tolist(), float(axle_scale[0]), float(axle_scale[1])))
 
     def slip_stiffness(self, fz: Array) -> Array:
         return np.asarray(self.p.longitudinal_slip_stiffness * fz, dtype=float)
@@ -168,28 +274,37 @@ class PlanarModel:
         tan α = tan(δ − θ) with tan θ = w/u, written without trigonometric calls; u is
         guarded to ≥ v_min (algorithms.md §2.3: slip angles are meaningless near standstill).
         """
-        vx = X[:, 0:1]
-        vy = X[:, 1:2]
-        r = X[:, 2:3]
-        u = vx - self.y_pos * r
-        w = vy + self.x_pos * r
+        Y = self.affine(X, inp)
+        return self._tan_alpha(Y[:, _U], Y[:, _W], inp), Y[:, _VW]
+
+    def affine(self, X: Array, inp: ModelInputs) -> Array:
+        """The state-affine quantities of every point, (N, 28): columns u_i, w_i, v_w,i,
+        ΣX/m, ΣY/m, Mz/Iz, γ, the numerator and denominator of tan α_i, R ω_i − v_w,i."""
+        Y = np.dot(X, inp.f_map)  # np.dot: the same product as @ at 3/4 of its call cost
+        Y += inp.f_offset
+        return Y
+
+    def _tan_alpha(self, u: Array, w: Array, inp: ModelInputs) -> Array:
         ug = np.maximum(u, self.v_min)
-        tan_a = (ug * inp.tan_d - w) / (ug + w * inp.tan_d)
-        v_w = u * inp.cos_d + w * inp.sin_d
-        return tan_a, v_w
+        td = inp.tan_d
+        return np.asarray((ug * td - w) / (ug + w * td), dtype=float)
 
     def wheel_slips(self, x: Array, inp: ModelInputs) -> tuple[Array, Array]:
         """tan(slip angle) and slip ratio (4,) at one state x (7,): `wheel_kinematics` and
         `slip_ratio` on Python floats (the same IEEE operations in the same order, so the
         same numbers, at a fraction of the cost of ~20 numpy calls on (1, 4) arrays)."""
-        vx, vy, r = float(x[0]), float(x[1]), float(x[2])
+        tan_a, slip = self.wheel_slips_list(float(x[0]), float(x[1]), float(x[2]), inp)
+        return np.array(tan_a), np.array(slip)
+
+    def wheel_slips_list(self, vx: float, vy: float, r: float, inp: ModelInputs
+                         ) -> tuple[list[float], list[float]]:
+        """`wheel_slips` as Python floats, from the kinematic states."""
         v_min = self.v_min
         tan_a, slip = [], []
         try:
             for xp, yp, cd, sd, td, rw, den, known, fallback in zip(
-                    self.x_list, self.y_list, inp.cos_d.tolist(), inp.sin_d.tolist(),
-                    inp.tan_d.tolist(), inp.rw.tolist(), inp.rw_den.tolist(),
-                    inp.known.tolist(), inp.slip_fallback.tolist(), strict=True):
+                    self.x_list, self.y_list, inp.cos_l, inp.sin_l, inp.tan_l, inp.rw_l,
+                    inp.rw_den_l, inp.known_l, inp.slip_fallback_l, strict=True):
                 u = vx - yp * r
                 w = vy + xp * r
                 ug = max(u, v_min)  # NaN stays NaN, as with np.maximum
@@ -197,9 +312,13 @@ class PlanarModel:
                 v_w = u * cd + w * sd
                 slip.append((rw - v_w) / max(abs(v_w), den) if known else fallback)
         except ZeroDivisionError:  # numpy's inf/NaN semantics for a zero denominator
-            t, v = self.wheel_kinematics(x[None, :], inp)
-            return t[0], self.slip_ratio(v, inp)[0]
-        return np.array(tan_a), np.array(slip)
+            X = np.zeros((1, N_STATES))
+            X[0, :3] = vx, vy, r
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t, v = self.wheel_kinematics(X, inp)
+                s = self.slip_ratio(v, inp)
+            return t[0].tolist(), s[0].tolist()
+        return tan_a, slip
 
     def slip_ratio(self, v_w: Array, inp: ModelInputs) -> Array:
         """Slip ratio from wheel speeds; where a wheel speed is unknown, the linear slip
@@ -212,47 +331,72 @@ class PlanarModel:
     def lateral_force_target(self, X: Array, inp: ModelInputs) -> Array:
         """Dugoff lateral force (model.md 3.22-3.23 without the speed term) at each point's
         slip angle and slip ratio, with μ̂ limiting only the friction (stiffness fixed)."""
-        tan_a, v_w = self.wheel_kinematics(X, inp)
-        s_abs = np.minimum(np.abs(self.slip_ratio(v_w, inp)), _MAX_SLIP)
+        return self._dugoff_fy(self.affine(X, inp), inp)
+
+    def _dugoff_fy(self, Y: Array, inp: ModelInputs) -> Array:
+        """Dugoff lateral force from the affine quantities Y = X @ A + b of `ModelInputs`."""
+        u = Y[:, _U]
+        # No guard active (u ≥ v_min at every point): tan α is a ratio of two affine columns.
+        if float(np.minimum.reduce(u, axis=None)) >= self.v_min:
+            tan_a = Y[:, _NUM] / Y[:, _DEN]
+        else:
+            tan_a = self._tan_alpha(u, Y[:, _W], inp)
+        # |s| = |Rω − v_w| / max(|v_w|, |Rω|, v_min) (the denominator is positive)
+        s_abs = np.abs(Y[:, _SLIP_NUM])
+        s_abs /= np.maximum(np.abs(Y[:, _VW]), inp.rw_den)
+        if not inp.all_known:
+            s_abs = np.where(inp.known, s_abs, inp.slip_fallback_abs)
+        np.minimum(s_abs, _MAX_SLIP, out=s_abs)
         one_minus = 1.0 - s_abs
-        cxs = inp.c_x * s_abs
         cat = inp.c_alpha * tan_a
-        demand = np.sqrt(cxs * cxs + cat * cat) + 1e-9
-        lam = np.minimum(inp.mu_fz_half * one_minus / demand, 1.0)
-        f = 1.0 - (1.0 - lam) ** 2  # = λ(2 − λ) below 1, 1 above
-        return np.asarray(cat / one_minus * f, dtype=float)
+        # hypot = sqrt(a² + b²) in one call (correctly rounded, so within an ulp of it)
+        s_abs *= inp.c_x
+        demand = np.hypot(s_abs, cat)
+        demand += 1e-9
+        lam = inp.mu_fz_half * one_minus
+        lam /= demand
+        np.minimum(lam, 1.0, out=lam)
+        t = 1.0 - lam
+        t *= t
+        f = 1.0 - t  # = λ(2 − λ) below 1, 1 above
+        f *= cat
+        f /= one_minus
+        return f
 
     # -- UKF functions ---------------------------------------------------------------------
     def f(self, X: Array, inp: ModelInputs, dt: float) -> Array:
         """One step of the process model for a stack of states (N, 7)."""
+        Y = self.affine(X, inp)
         vx = X[:, 0]
-        forces = inp.force_const + X[:, FY] @ inp.force_gain  # (N, 3): ΣX, ΣY, Mz
+        speed = np.abs(vx)
+        acc = Y[:, _ACC]  # ΣX/m, ΣY/m, Mz/Iz; add the quadratic terms of the balance
+        q = X[:, 0:2] * X[:, 2:3]  # vx γ, vy γ
+        q *= _COUPLING_SIGN
+        acc[:, :2] += q[:, ::-1]  # v̇x ∋ +vy γ, v̇y ∋ −vx γ
+        drag = speed * vx
+        drag *= self._aero_m
+        acc[:, 0] -= drag
         out = np.empty_like(X)
-        out[:, 0] = vx + dt * (X[:, 1] * X[:, 2]
-                               + (forces[:, 0] - self.aero * vx * np.abs(vx)) / self.m)
-        out[:, 1] = X[:, 1] + dt * (-vx * X[:, 2] + forces[:, 1] / self.m)
-        out[:, 2] = X[:, 2] + dt * forces[:, 2] / self.iz
-        fy_bar = self.lateral_force_target(X, inp)
+        acc *= dt
+        np.add(X[:, :3], acc, out=out[:, :3])
+        fy_bar = self._dugoff_fy(Y, inp)
         # First-order relaxation toward the tyre model, discretised exactly (stable for any
         # vx·dt/σ). Below the freeze speed the relaxation runs at that speed instead of
         # stopping: frozen forces would be integrated into vy as a steady drift (measured:
         # vy ran to -3 m/s at a standstill), while the tyre model with the guarded slip angle
         # opposes any lateral sliding, as real tyres do.
-        speed = np.maximum(np.abs(vx), self.freeze)
-        decay = np.exp(-speed * (dt / self.sigma_rel))
-        out[:, FY] = fy_bar + (X[:, FY] - fy_bar) * decay[:, None]
+        np.maximum(speed, self.freeze, out=speed)
+        speed *= -dt / self.sigma_rel
+        decay = np.exp(speed, out=speed)
+        dfy = X[:, FY] - fy_bar
+        dfy *= decay[:, None]
+        np.add(fy_bar, dfy, out=out[:, FY])
         return out
 
     def h(self, X: Array, inp: ModelInputs) -> Array:
         """Predicted measurements (N, 7): ax, ay [m/s²], γ [rad/s], R·ω_i [m/s] ×4."""
+        Z = np.dot(X, inp.h_map)
+        Z += inp.h_offset
         vx = X[:, 0]
-        forces = inp.force_const + X[:, FY] @ inp.force_gain
-        out = np.empty((X.shape[0], 7))
-        out[:, 0] = (forces[:, 0] - self.aero * vx * np.abs(vx)) / self.m
-        out[:, 1] = forces[:, 1] / self.m
-        out[:, 2] = X[:, 2]
-        vy = X[:, 1:2]
-        r = X[:, 2:3]
-        v_w = (vx[:, None] - self.y_pos * r) * inp.cos_d + (vy + self.x_pos * r) * inp.sin_d
-        out[:, 3:] = v_w * inp.speed_gain
-        return out
+        Z[:, 0] -= self._aero_m * (vx * np.abs(vx))
+        return Z

@@ -12,8 +12,10 @@ the positive-definite cone (eigenvalue clipping); every recovery is counted.
 Hot path (benchmarks/estimation_step.py): LAPACK is called directly through
 scipy.linalg.lapack (dpotrf for the factor, dposv for the gain): numpy.linalg's wrappers
 (errstate context, type dispatch) cost ~3x the factorisation itself at n = 7, and numpy's
-cholesky is the same dpotrf (bit-identical factor, measured). Sigma points are written into
-one preallocated array instead of concatenating three temporaries.
+cholesky is the same dpotrf (bit-identical factor, measured). All 2n+1 sigma-point
+deviations come from one product (a constant (2n+1, n) matrix of 0, ±c times Lᵀ); the
+measurement update reuses them for the cross covariance and computes the innovation
+statistics once for all components (a masked or gated subset is a sub-block).
 """
 
 from __future__ import annotations
@@ -96,7 +98,13 @@ class UpdateResult:
 
 
 class UnscentedKalmanFilter:
-    """x̂, P with `predict(f, Q)` and `update(z, h, R)`; f and h are vectorised over points."""
+    """x̂, P with `predict(f, Q)` and `update(z, h, R)`; f and h are vectorised over points.
+
+    Invariant: `P` is exactly symmetric and finite (every assignment goes through `_commit`
+    or the constructor, both symmetrise), so the hot path factorises it without the
+    symmetrisation `robust_cholesky` does for arbitrary input (dpotrf reads one triangle,
+    and 0.5 (P + Pᵀ) = P exactly for a symmetric P).
+    """
 
     def __init__(self, x0: Array, P0: Array, alpha: float, beta: float, kappa: float) -> None:
         x0 = np.asarray(x0, dtype=float)
@@ -107,35 +115,48 @@ class UnscentedKalmanFilter:
         if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(P0))):
             raise ConfigError("ukf: x0 or P0 is not finite")
         self.n = n
-        self.weights = sigma_weights(n, alpha, beta, kappa)
+        self.weights = w = sigma_weights(n, alpha, beta, kappa)
         self.x = x0.copy()
         self.P = 0.5 * (P0 + P0.T)
         self.cholesky_repairs = 0
+        # Sigma-point deviations in one product: rows of `_spread` @ Lᵀ are 0, c·Lᵢ, −c·Lᵢ
+        # (the entries are 0 and ±c, so the products are exactly c·L and the sums add
+        # exact zeros: the same numbers as the row-by-row construction).
+        eye = np.eye(n)
+        self._spread = np.vstack((np.zeros((1, n)), w.c * eye, -w.c * eye))
+        self._wc_col = w.wc[:, None].copy()
+        self._ones_n = np.ones(n)
+        self._ones_nn = np.ones(n * n)
+        # The last measurement draw (χ, χ − x̂) so update_points can reuse the deviations.
+        self._draw_chi: Array | None = None
+        self._draw_dev: Array | None = None
+
+    def _factor(self, P: Array) -> Array:
+        L, info = _dpotrf(P, lower=1, clean=1)
+        if info != 0:  # not PD, or NaN on the diagonal: the repairing path
+            L, repairs = robust_cholesky(P)
+            self.cholesky_repairs += repairs
+        return np.asarray(L, dtype=float)
+
+    def _draw(self) -> tuple[Array, Array]:
+        """Sigma points of (x̂, P) and their deviations from x̂, shape (2n+1, n) each."""
+        dev = self._spread @ self._factor(self.P).T
+        return dev + self.x, dev
 
     def sigma_points(self, x: Array, P: Array) -> Array:
         """(2n+1, n) array: x, x + c·Lᵢ, x − c·Lᵢ."""
         L, repairs = robust_cholesky(P)
         self.cholesky_repairs += repairs
-        d = self.weights.c * L.T  # rows are the scaled columns of L
-        n = self.n
-        chi = np.empty((2 * n + 1, n))
-        chi[0] = x
-        np.add(x, d, out=chi[1:n + 1])
-        np.subtract(x, d, out=chi[n + 1:])
-        return chi
-
-    def _moments(self, Y: Array) -> tuple[Array, Array]:
-        w = self.weights
-        mean = w.wm @ Y
-        dY = Y - mean
-        return mean, (dY.T * w.wc) @ dY
+        return np.asarray(self._spread @ L.T + x, dtype=float)
 
     def predict(self, f: ProcessFn, Q: Array) -> None:
         """Time update x̂⁻ = Σ Wm f(χ), P⁻ = Σ Wc (f(χ) − x̂⁻)(·)ᵀ + Q."""
-        chi = self.sigma_points(self.x, self.P)
+        chi, _ = self._draw()
         Y = f(chi)
-        x, P = self._moments(Y)
-        P = P + Q
+        x = self.weights.wm @ Y
+        dY = Y - x
+        P = (dY * self._wc_col).T @ dY
+        P += Q
         self._commit(x, P)
 
     def measurement_points(self, h: MeasurementFn) -> tuple[Array, Array]:
@@ -143,7 +164,8 @@ class UnscentedKalmanFilter:
 
         Redrawing the points makes the filter exactly a Kalman filter on linear models (the
         propagated points would only carry P⁻ − Q)."""
-        chi = self.sigma_points(self.x, self.P)
+        chi, dev = self._draw()
+        self._draw_chi, self._draw_dev = chi, dev
         return chi, h(chi)
 
     def predicted_measurement(self, Z: Array) -> Array:
@@ -179,21 +201,21 @@ class UnscentedKalmanFilter:
         """
         m = z.shape[0]
         used = np.ones(m, dtype=bool) if mask is None else mask.copy()
-        w = self.weights
-        dX = (chi - self.x).T * w.wc  # (n, 2n+1), covariance-weighted deviations
-
-        def stats(idx: NDArray[np.intp] | None) -> tuple[Array, Array, Array]:
-            # idx None: all components (no fancy-indexing copies on the common path)
-            Z = Z_all if idx is None else Z_all[:, idx]
-            z_hat = w.wm @ Z
-            dZ = Z - z_hat
-            S = (dZ.T * w.wc) @ dZ + (R if idx is None else R[idx[:, None], idx])
-            return dZ, S, (z if idx is None else z[idx]) - z_hat
-
+        # All statistics once for all m components; a subset is a sub-block of them (the
+        # per-component sums do not depend on which other components are present).
+        z_hat = self.weights.wm @ Z_all
+        dZ = Z_all - z_hat
+        dZw = dZ * self._wc_col  # covariance-weighted deviations
+        S_all = dZw.T @ dZ
+        S_all += R
+        nu_all = z - z_hat
         idx: NDArray[np.intp] | None = None if used.all() else np.flatnonzero(used)
         if idx is not None and idx.size == 0:
             return UpdateResult(np.zeros(0), np.zeros((0, 0)), 0.0, used)
-        dZ, S, nu = stats(idx)
+        if idx is None:
+            S, nu = S_all, nu_all
+        else:
+            S, nu = S_all[idx[:, None], idx], nu_all[idx]
         gates = np.asarray(gate, dtype=float)
         if gates.ndim and idx is not None:
             gates = gates[idx]
@@ -203,30 +225,39 @@ class UnscentedKalmanFilter:
             idx = np.flatnonzero(used)
             if idx.size == 0:
                 return UpdateResult(np.zeros(0), np.zeros((0, 0)), 0.0, used)
-            dZ, S, nu = stats(idx)
-        C = dX @ dZ
-        # S = H P Hᵀ + R with R > 0 is symmetric positive definite: one Cholesky solve
-        # S [Kᵀ | S⁻¹ν] = [Cᵀ | ν] gives the gain and the NIS in a single LAPACK call.
+            S, nu = S_all[idx[:, None], idx], nu_all[idx]
+        dev = self._draw_dev if chi is self._draw_chi else None
+        if dev is None:
+            dev = chi - self.x
+        n = self.n
+        # C = Σ Wc (χ − x̂)(Z − ẑ)ᵀ, written transposed straight into the right-hand side
+        # S [Kᵀ | S⁻¹ν] = [Cᵀ | ν]: S = H P Hᵀ + R with R > 0 is symmetric positive
+        # definite, so one Cholesky solve gives the gain and the NIS.
         k = nu.shape[0]
-        rhs = np.empty((k, self.n + 1))
-        rhs[:, :self.n] = C.T
-        rhs[:, self.n] = nu
+        rhs = np.empty((k, n + 1))
+        np.matmul((dZw if idx is None else dZw[:, idx]).T, dev, out=rhs[:, :n])
+        rhs[:, n] = nu
         _, sol, info = _dposv(S, rhs)
         if info != 0:  # numerically indefinite S: the general inverse (raises if singular)
             sol = np.linalg.inv(S) @ rhs
-        Kt = sol[:, :self.n]  # Kᵀ = S⁻¹ Cᵀ
+        Kt = sol[:, :n]  # Kᵀ = S⁻¹ Cᵀ
         x = self.x + nu @ Kt
-        P = self.P - C @ Kt  # = P⁻ − K S Kᵀ since K S = C
+        P = self.P - rhs[:, :n].T @ Kt  # = P⁻ − K S Kᵀ since K S = C
         self._commit(x, P)
-        return UpdateResult(nu, S, float(nu @ sol[:, self.n]), used)
+        return UpdateResult(nu, S, float(nu @ sol[:, n]), used)
 
     def _commit(self, x: Array, P: Array) -> None:
         # A non-finite result (e.g. from a model evaluated far outside its range) must not
         # become the state: keep the last good estimate and count it as a repair. x and P
         # are only ever replaced, never modified in place, so the current state *is* the
         # last good one.
-        if math.isfinite(float(x.sum()) + float(P.sum())):  # NaN/inf propagate into sums
+        # NaN/inf propagate into sums; a dot product with ones is the sum without the
+        # reduction machinery (a third of the call cost).
+        if math.isfinite(float(np.dot(x, self._ones_n)) + float(np.dot(P.ravel(), self._ones_nn))):
+            P += P.T  # P is a fresh array (never the state), so in place is safe
+            P *= 0.5
             self.x = x
-            self.P = 0.5 * (P + P.T)
+            self.P = P
+            self._draw_chi = self._draw_dev = None  # deviations from the old x̂ are stale
         else:
             self.cholesky_repairs += 1
