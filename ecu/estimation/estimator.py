@@ -37,6 +37,7 @@ Array = NDArray[np.float64]
 N_MEAS = 7  # ax, ay, γ, R·ω ×4
 # Plain ints for the hot path (IntEnum attribute access costs a few µs per step).
 _VX, _VY, _YAW = int(S.VX), int(S.VY), int(S.YAW_RATE)
+_LARGE = int(Excitation.LARGE)
 _WHEEL_DIAG = (np.arange(3, N_MEAS), np.arange(3, N_MEAS))
 _MAX_DT_FACTOR = 5.0  # a gap longer than 5 periods is integrated as 5 periods (and counted)
 
@@ -53,10 +54,6 @@ class _Counts:
     innovation_gated: int = 0
     wheel_slip_gated: int = 0
     time: int = 0
-
-
-def _ok(value: float, valid: bool, lo: float, hi: float) -> bool:
-    return bool(valid) and math.isfinite(value) and lo <= value <= hi
 
 
 class Estimator:
@@ -80,59 +77,70 @@ class Estimator:
         self.friction = FrictionEstimator(friction_model, params.friction)
         self.cornering = CorneringStiffnessRls(params.vehicle, params.cornering)
         self.counts = _Counts()
-        self._unit_scale = np.ones(2)
         self._last_ns: int | None = None
         self._delta = 0.0
-        self._torque = np.zeros(4)
-        self._brake = np.zeros(4)
-        self._ax_ay = np.zeros(2)  # last accepted specific forces (for the loads)
-        self._omega_prev = np.full(4, np.nan)
-        self._omega_dot = np.zeros(4)
-        self._reject_run = np.zeros(N_MEAS)
+        # Per-wheel state as Python floats (see step).
+        self._torque = [0.0] * 4
+        self._brake = [0.0] * 4
+        self._ax_ay = [0.0, 0.0]  # last accepted specific forces (for the loads)
+        self._omega_prev = [math.nan] * 4
+        self._omega_dot = [0.0] * 4
+        self._reject_run = [0.0] * N_MEAS
         self._last: Estimates | None = None
 
     # -- input screening --------------------------------------------------------------------
-    def _screen(self, inp: EstimatorInputs) -> tuple[Array, NDArray[np.bool_], Array]:
-        """Checked measurement vector, its mask, and checked wheel speeds (NaN = unusable)."""
+    def _screen(self, inp: EstimatorInputs) -> tuple[list[float], list[bool], list[float]]:
+        """Checked measurement vector, its mask, and checked wheel speeds (NaN = unusable).
+
+        Python floats and bools throughout: the checks are scalar comparisons, and a numpy
+        call on a 4- or 7-vector costs more than the arithmetic it does."""
         lim, c = self.p.limits, self.counts
-        z = np.full(N_MEAS, np.nan)
-        mask = np.zeros(N_MEAS, dtype=bool)
+        isfinite = math.isfinite
+        nan = math.nan
+        z = [nan] * N_MEAS
+        mask = [False] * N_MEAS
         amax = lim.accel_max
-        if _ok(inp.ax, inp.ax_valid, -amax, amax):
-            z[0], mask[0] = inp.ax, True
+        v = inp.ax
+        if inp.ax_valid and isfinite(v) and -amax <= v <= amax:
+            z[0], mask[0] = v, True
         else:
             c.ax += 1
-        if _ok(inp.ay, inp.ay_valid, -amax, amax):
-            z[1], mask[1] = inp.ay, True
+        v = inp.ay
+        if inp.ay_valid and isfinite(v) and -amax <= v <= amax:
+            z[1], mask[1] = v, True
         else:
             c.ay += 1
-        if _ok(inp.yaw_rate, inp.yaw_rate_valid, -lim.yaw_rate_max, lim.yaw_rate_max):
-            z[2], mask[2] = inp.yaw_rate, True
+        v, hi = inp.yaw_rate, lim.yaw_rate_max
+        if inp.yaw_rate_valid and isfinite(v) and -hi <= v <= hi:
+            z[2], mask[2] = v, True
         else:
             c.yaw_rate += 1
-        swa = lim.steering_wheel_angle_max
-        if _ok(inp.steering_wheel_angle, inp.steering_valid, -swa, swa):
-            self._delta = inp.steering_wheel_angle / self.p.vehicle.steering_ratio
+        v, hi = inp.steering_wheel_angle, lim.steering_wheel_angle_max
+        if inp.steering_valid and isfinite(v) and -hi <= v <= hi:
+            self._delta = v / self.p.vehicle.steering_ratio
         else:
             c.steering += 1  # hold the last good road-wheel angle
-        omega = np.full(4, np.nan)
-        wmax = lim.wheel_speed_max
+        omega = [nan] * 4
+        wmax, tmax, bmax = lim.wheel_speed_max, lim.motor_torque_max, lim.brake_torque_max
+        radius = self.p.vehicle.wheel_radius
+        torque, brake = self._torque, self._brake
         for i in range(4):
-            if _ok(inp.wheel_speed[i], inp.wheel_speed_valid[i], -wmax, wmax):
-                omega[i] = inp.wheel_speed[i]
+            v = inp.wheel_speed[i]
+            if inp.wheel_speed_valid[i] and isfinite(v) and -wmax <= v <= wmax:
+                omega[i] = v
+                z[3 + i], mask[3 + i] = radius * v, True
             else:
                 c.wheel_speed += 1
-            tmax = lim.motor_torque_max
-            if _ok(inp.motor_torque[i], inp.motor_torque_valid[i], -tmax, tmax):
-                self._torque[i] = inp.motor_torque[i]
+            v = inp.motor_torque[i]
+            if inp.motor_torque_valid[i] and isfinite(v) and -tmax <= v <= tmax:
+                torque[i] = v
             else:
                 c.motor_torque += 1  # hold the last reported torque
-            if _ok(inp.brake_torque[i], inp.brake_torque_valid[i], 0.0, lim.brake_torque_max):
-                self._brake[i] = inp.brake_torque[i]
+            v = inp.brake_torque[i]
+            if inp.brake_torque_valid[i] and isfinite(v) and 0.0 <= v <= bmax:
+                brake[i] = v
             else:
                 c.brake_torque += 1
-        z[3:] = self.p.vehicle.wheel_radius * omega
-        mask[3:] = np.isfinite(omega)
         return z, mask, omega
 
     def _dt(self, now_ns: int) -> float | None:
@@ -169,41 +177,52 @@ class Estimator:
         v = self.p.vehicle
         u = self.p.ukf
         z, mask, omega = self._screen(inp)
+        isfinite = math.isfinite
+        # Per-wheel arithmetic on Python floats (the same IEEE operations in the same order
+        # as the array expressions they replace; numpy on 4-vectors is call-overhead-bound).
 
         # Wheel acceleration by filtered differentiation (Iw·ω̇ term of the force balance).
-        raw_dot = np.where(np.isfinite(omega) & np.isfinite(self._omega_prev),
-                           (omega - self._omega_prev) / dt, 0.0)
         a = 1.0 - math.exp(-2.0 * math.pi * u.wheel_accel_cutoff * dt)
-        self._omega_dot = np.where(np.isfinite(omega), self._omega_dot + a * (raw_dot
-                                   - self._omega_dot), 0.0)
+        fz = self.model.vertical_loads_list(self._ax_ay[0], self._ax_ay[1])
+        drive = u.gearbox_efficiency * v.reduction_ratio
+        iw, radius, rr = v.wheel_inertia, v.wheel_radius, v.rolling_resistance
+        omega_dot, omega_prev = self._omega_dot, self._omega_prev
+        fx = [0.0] * 4
+        for i in range(4):
+            w = omega[i]
+            if isfinite(w):
+                raw_dot = (w - omega_prev[i]) / dt if isfinite(omega_prev[i]) else 0.0
+                omega_dot[i] = omega_dot[i] + a * (raw_dot - omega_dot[i])
+                sgn = 1.0 if w > 0.0 else (-1.0 if w < 0.0 else 0.0)  # np.sign: 0 at rest
+            else:
+                omega_dot[i] = 0.0
+                sgn = 1.0
+            fx[i] = ((drive * self._torque[i] - self._brake[i] * sgn - iw * omega_dot[i])
+                     / radius - rr * fz[i] * sgn)
         self._omega_prev = omega
-
-        fz = self.model.vertical_loads(float(self._ax_ay[0]), float(self._ax_ay[1]))
-        sgn = np.sign(np.where(np.isfinite(omega), omega, 1.0))
-        fx = ((u.gearbox_efficiency * v.reduction_ratio * self._torque - self._brake * sgn
-               - v.wheel_inertia * self._omega_dot) / v.wheel_radius
-              - v.rolling_resistance * fz * sgn)
         # The UKF's tyre model takes the *axle* estimate: per-wheel lateral forces are split
         # left/right mostly by the UKF's own tyre model, so feeding a per-wheel μ̂ back would
         # let a wrong split confirm itself (algorithms.md §2.4 circularity; measured: β RMS
         # 0.48° instead of 0.22° in a dry-road weave). The axle sums are measured via a_y, γ.
         # Quasi-static roll steer from the last accepted lateral specific force.
         rs = self.p.roll_steer
-        roll = rs.roll_gradient * float(self._ax_ay[1])
+        roll = rs.roll_gradient * self._ax_ay[1]
         delta_f = self._delta + rs.roll_steer_front * roll
         delta_r = rs.roll_steer_rear * roll
-        mu_axle = self.friction.mu[AXLES]
-        mu_wheel = np.array([mu_axle[0], mu_axle[0], mu_axle[1], mu_axle[1]])
+        mu_f, mu_r = self.friction.mu[AXLES].tolist()
+        k_x = self.p.longitudinal_slip_stiffness
         inputs = self.model.inputs(
-            delta=delta_f, delta_rear=delta_r, fx=fx, fz=fz, mu=mu_wheel, wheel_speed=omega,
+            delta=delta_f, delta_rear=delta_r, fx=fx, fz=fz, mu=[mu_f, mu_f, mu_r, mu_r],
+            wheel_speed=omega,
             # Nominal stiffness, not the RLS estimate: the RLS sees the effective stiffness up
             # to 0.4 g (already softened by saturation and load transfer) and feeding it back
             # double-counts that nonlinearity (measured: β RMS 0.55° instead of 0.20°).
-            c_alpha=self.model.cornering_stiffness(fz, self._unit_scale),
-            c_x=self.model.slip_stiffness(fz))
+            c_alpha=self.model.cornering_stiffness_list(fz, 1.0, 1.0),
+            c_x=[k_x * f for f in fz])
 
         if self.ukf is None:
-            vx0 = float(np.nanmean(z[3:])) if np.any(mask[3:]) else 0.0
+            known = [w for w, ok in zip(z[3:], mask[3:], strict=True) if ok]
+            vx0 = float(np.mean(known)) if known else 0.0
             x0 = np.zeros(N_STATES)
             x0[_VX] = vx0
             x0[_YAW] = z[2] if mask[2] else 0.0
@@ -215,68 +234,83 @@ class Estimator:
         # Wheel-speed measurement: variance grows with the slip the wheel force needs, and a
         # wheel that visibly slips beyond the linear range is not a speed sensor this step.
         chi, Z = ukf.measurement_points(lambda X: self.model.h(X, inputs))
-        pred = ukf.predicted_measurement(Z)
-        vref = max(abs(ukf.x[_VX]), u.min_speed)
-        slipping = mask[3:] & (np.abs(z[3:] - pred[3:]) > u.wheel_slip_gate * vref)
-        self.counts.wheel_slip_gated += int(np.count_nonzero(slipping))
-        mask[3:] &= ~slipping
-        s_lin = inputs.speed_gain - 1.0
-        r_wheel = self._r_wheel0 + (u.wheel_slip_noise_gain * s_lin * vref) ** 2
+        pred = ukf.predicted_measurement(Z).tolist()
+        vref = max(abs(float(ukf.x[_VX])), u.min_speed)
+        slip_gate = u.wheel_slip_gate * vref
         # A wheel the friction layer classed as largely excited (last step) works in the
         # non-linear range, where the linear slip model under-predicts its speed; all four
         # wheels are driven, so together they would drag v_x up (measured in closed loop,
         # μ step 0.9 -> 0.3 while accelerating: v_x +0.3 m/s, which hid the front slip).
         # Its variance grows by its own squared innovation, so a wheel that fits the model
         # keeps its weight and one that spins loses it.
-        large = self.friction.classifier.state == Excitation.LARGE
-        if large.any():
-            excess = np.where(mask[3:] & large, z[3:] - pred[3:], 0.0)
-            r_wheel = r_wheel + excess * excess
+        large = self.friction.classifier.state.tolist()
+        noise_gain = u.wheel_slip_noise_gain
+        r_wheel = [0.0] * 4
+        for i in range(4):
+            j = 3 + i
+            if mask[j] and abs(z[j] - pred[j]) > slip_gate:
+                self.counts.wheel_slip_gated += 1
+                mask[j] = False
+            r = self._r_wheel0 + (noise_gain * (inputs.speed_gain_l[i] - 1.0) * vref) ** 2
+            if mask[j] and large[i] == _LARGE:
+                excess = z[j] - pred[j]
+                r = r + excess * excess
+            r_wheel[i] = r
         R = self._R
         R[_WHEEL_DIAG] = r_wheel  # the wheel block of the diagonal R (np.diag is slow)
-        z_filled = np.where(mask, z, 0.0)
-        gate = np.where(self._reject_run >= u.gate_recovery_steps, np.inf, u.innovation_gate)
-        res = ukf.update_points(chi, Z, z_filled, R, mask=mask, gate=gate)
-        gated = mask & ~res.used
-        self.counts.innovation_gated += int(np.count_nonzero(gated))
-        self._reject_run = np.where(gated, self._reject_run + 1, 0.0)
+        recovery, gate_k = u.gate_recovery_steps, u.innovation_gate
+        mask_a = np.array(mask)
+        res = ukf.update_points(
+            chi, Z, np.array([zi if m else 0.0 for zi, m in zip(z, mask, strict=True)]), R,
+            mask=mask_a,
+            gate=np.array([math.inf if n >= recovery else gate_k for n in self._reject_run]))
+        used = res.used.tolist()
+        for j in range(N_MEAS):
+            if mask[j] and not used[j]:  # gated
+                self.counts.innovation_gated += 1
+                self._reject_run[j] += 1.0
+            else:
+                self._reject_run[j] = 0.0
         # Loads for the next step from the specific forces that passed every check.
         for k in (0, 1):
-            self._ax_ay[k] = z[k] if res.used[k] else pred[k]
+            self._ax_ay[k] = z[k] if used[k] else pred[k]
 
         x = ukf.x
-        tan_a, slip = self.model.wheel_slips(x, inputs)
-        usable = (np.isfinite(omega) & (fz > 0.0)
-                  & (abs(x[_VX]) >= self.p.friction.speed_min))
+        xl = x.tolist()
+        vx = xl[_VX]
+        tan_a, slip = self.model.wheel_slips_list(vx, xl[_VY], xl[_YAW], inputs)
+        moving = abs(vx) >= self.p.friction.speed_min
         pair = None
-        if abs(x[_VX]) >= self.p.friction.speed_min and mask[2]:
+        if moving and mask[2]:
             fz_f, fz_r = 0.5 * (fz[0] + fz[1]), 0.5 * (fz[2] + fz[3])
-            pair = AxlePair(y_front=float((x[3] + x[4]) / max(2.0 * fz_f, 1.0)),
-                            y_rear=float((x[5] + x[6]) / max(2.0 * fz_r, 1.0)),
-                            d_alpha=delta_f - delta_r - v.wheelbase * float(z[2]) / abs(x[_VX]),
+            pair = AxlePair(y_front=(xl[3] + xl[4]) / max(2.0 * fz_f, 1.0),
+                            y_rear=(xl[5] + xl[6]) / max(2.0 * fz_r, 1.0),
+                            d_alpha=delta_f - delta_r - v.wheelbase * z[2] / abs(vx),
                             fz_front=fz_f, fz_rear=fz_r)
+        # One array for the per-wheel inputs of the friction layer (rows are views).
+        wheel = np.array([slip, tan_a, fx, fz])
         fe = self.friction.step(
-            FrictionInputs(slip=slip, tan_alpha=tan_a, fx=fx, fy=x[FY],
-                           fy_std=np.sqrt(ukf.P.diagonal()[FY]), fz=fz, valid=usable),
+            FrictionInputs(slip=wheel[0], tan_alpha=wheel[1], fx=wheel[2], fy=x[FY],
+                           fy_std=np.sqrt(ukf.P.diagonal()[FY]), fz=wheel[3],
+                           valid=np.array([isfinite(w) and f > 0.0 and moving
+                                           for w, f in zip(omega, fz, strict=True)])),
             now_ns, dt, pair)
-        if res.used[1] and res.used[2]:
-            self.cornering.step(CorneringInputs(ay=float(z[1]), yaw_rate=float(z[2]),
-                                                delta=delta_f - delta_r, vx=float(x[_VX]),
-                                                fx=fx),
+        if used[1] and used[2]:
+            self.cornering.step(CorneringInputs(ay=z[1], yaw_rate=z[2],
+                                                delta=delta_f - delta_r, vx=vx, fx=wheel[2]),
                                 dt)
 
-        fy = x[FY].copy()
         est = Estimates(
-            now_ns=now_ns, vx=float(x[_VX]), vy=float(x[_VY]),
-            beta=float(math.atan2(x[_VY], max(abs(x[_VX]), u.min_speed))),
-            yaw_rate=float(x[_YAW]), lateral_force=fy,
-            axle_lateral_force=np.array([fy[0] + fy[1], fy[2] + fy[3]]),
-            vx_std=float(math.sqrt(ukf.P[_VX, _VX])),
-            vy_std=float(math.sqrt(ukf.P[_VY, _VY])),
+            now_ns=now_ns, vx=vx, vy=xl[_VY],
+            beta=math.atan2(xl[_VY], max(abs(vx), u.min_speed)),
+            yaw_rate=xl[_YAW], lateral_force=x[FY].copy(),
+            axle_lateral_force=np.array([xl[3] + xl[4], xl[5] + xl[6]]),
+            vx_std=math.sqrt(ukf.P[_VX, _VX]),
+            vy_std=math.sqrt(ukf.P[_VY, _VY]),
             mu_wheel=fe.mu[WHEELS], mu_side=fe.mu[SIDES], mu_axle=fe.mu[AXLES],
             excitation=fe.excitation, mu_source=fe.source,
             cornering_stiffness=self.cornering.c_nom * self.cornering.scale,  # = (front, rear)
-            nis=res.nis, nis_dim=int(np.count_nonzero(res.used)),
+            nis=res.nis, nis_dim=used.count(True),
             rejected=self._counters(),
         )
         self._last = est
