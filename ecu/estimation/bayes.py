@@ -43,6 +43,9 @@ class BayesMu:
         self.floor = floor
         self.log_prior = np.log(self._floored(pi / pi.sum()))
         self.log_post = np.tile(self.log_prior, (n_groups, 1))
+        # exp(log_post), kept alongside so posterior/mmse need no exp per call: a row is
+        # the normalised, floored p it was set from (equal to exp(log p) to an ulp).
+        self._post = np.exp(self.log_post)
 
     def _floored(self, p: Array) -> Array:
         p = np.maximum(p, self.floor)
@@ -50,27 +53,38 @@ class BayesMu:
 
     @property
     def posterior(self) -> Array:
-        return np.exp(self.log_post)
+        return self._post.copy()
 
     def update(self, loglik: Array, active: NDArray[np.bool_] | None = None) -> Array:
         """Fold in one step's summed log-likelihoods (n_groups, n_hyp); returns posteriors.
 
         Rows that are inactive or carry a non-finite likelihood keep their belief."""
         loglik = np.atleast_2d(loglik)
-        ok = np.all(np.isfinite(loglik), axis=1)
+        ok = np.isfinite(loglik).all(axis=1)
         if active is not None:
             ok &= active
-        if not np.any(ok):
+        if not ok.any():
             return self.posterior
-        lp = self.rho * (self.log_post[ok] - self.log_prior) + self.log_prior + loglik[ok]
-        p = np.exp(lp - lp.max(axis=1, keepdims=True))
-        p = self._floored(p / p.sum(axis=1, keepdims=True))
-        self.log_post[ok] = np.log(p)
+        every = bool(ok.all())  # no boolean-index copies on the all-groups path
+        old = self.log_post if every else self.log_post[ok]
+        lp = self.rho * (old - self.log_prior)
+        lp += self.log_prior
+        lp += loglik if every else loglik[ok]
+        lp -= lp.max(axis=1, keepdims=True)
+        p = np.exp(lp, out=lp)
+        p /= p.sum(axis=1, keepdims=True)
+        p = self._floored(p)
+        if every:
+            self.log_post = np.log(p)
+            self._post = p
+        else:
+            self.log_post[ok] = np.log(p)
+            self._post[ok] = p
         return self.posterior
 
     def mmse(self) -> Array:
         """Posterior mean of μ per group."""
-        return np.asarray(self.posterior @ self.mu, dtype=float)
+        return np.asarray(self._post @ self.mu, dtype=float)
 
     def map(self) -> Array:
         """Maximum-a-posteriori hypothesis per group."""

@@ -22,6 +22,8 @@ N_FEATURES = 4  # |s|, |tan α|, |Fx|/Fz, |Fy|/Fz
 
 def features(slip: Array, tan_alpha: Array, fx_norm: Array, fy_norm: Array) -> Array:
     """GRNN inputs (k, 4) from slip ratio, tan(slip angle) and forces normalised by Fz."""
+    if np.ndim(slip) == 1:  # the per-step case: one array call and one abs, not 4 + stack
+        return np.abs(np.array([slip, tan_alpha, fx_norm, fy_norm]).T)
     return np.stack([np.abs(slip), np.abs(tan_alpha), np.abs(fx_norm), np.abs(fy_norm)],
                     axis=-1)
 
@@ -62,6 +64,12 @@ class Grnn:
     _c_sq: Array = field(init=False, repr=False, compare=False)
     _span: Array = field(init=False, repr=False, compare=False)
     _centres_t: Array = field(init=False, repr=False, compare=False)
+    # For `predict` at the trained σ: the exponent −|x − c_j|²/(2σ²) up to a per-query
+    # constant is x·(2g c_j) − g|c_j|² with g = 1/(2σ²); the constant −g|x|² cancels in
+    # the shift by the row maximum (which the normalisation removes anyway).
+    _exp_gain: Array = field(init=False, repr=False, compare=False)  # (d, N): 2g Cᵀ
+    _exp_bias: Array = field(init=False, repr=False, compare=False)  # (N,): −g |c_j|²
+    _targets_ones: Array = field(init=False, repr=False, compare=False)  # (N, 2)
 
     def __post_init__(self) -> None:
         n, d = self.centres.shape
@@ -74,6 +82,11 @@ class Grnn:
         object.__setattr__(self, "_c_sq", np.sum(self.centres * self.centres, axis=1))
         object.__setattr__(self, "_span", self.hi - self.lo)
         object.__setattr__(self, "_centres_t", np.ascontiguousarray(self.centres.T))
+        g = 1.0 / (2.0 * self.sigma * self.sigma)
+        object.__setattr__(self, "_exp_gain", np.ascontiguousarray((2.0 * g) * self.centres.T))
+        object.__setattr__(self, "_exp_bias", -g * self._c_sq)
+        object.__setattr__(self, "_targets_ones",
+                           np.column_stack((self.targets, np.ones(n))))
 
     def normalise(self, X: Array) -> Array:
         return np.asarray((np.asarray(X, dtype=float) - self.lo) / self._span, dtype=float)
@@ -86,7 +99,19 @@ class Grnn:
     def predict(self, X: Array, sigma: float | None = None) -> Array:
         """μ̂ for raw inputs X (k, d); inputs outside the training range are clipped to it
         (a GRNN cannot extrapolate, and the clipped point is the nearest trained one)."""
-        return np.asarray(self._weights(X, sigma) @ self.targets, dtype=float)
+        if sigma is not None and sigma != self.sigma:
+            return np.asarray(self._weights(X, sigma) @ self.targets, dtype=float)
+        # The same kernel weights as _kernel_weights (exponent shifted to a row maximum of
+        # 0, clamped at −700), from one product with the precomputed scaled centres; the
+        # weighted sum and the normaliser come out of one more product.
+        Xn = np.minimum(np.maximum(self.normalise(np.atleast_2d(X)), 0.0), 1.0)  # = clip
+        E = Xn @ self._exp_gain
+        E += self._exp_bias
+        E -= E.max(axis=1, keepdims=True)
+        np.maximum(E, -700.0, out=E)
+        np.exp(E, out=E)
+        num_den = E @ self._targets_ones
+        return np.asarray(num_den[:, 0] / num_den[:, 1], dtype=float)
 
     def predict_with_variance(self, X: Array, sigma: float | None = None) -> tuple[Array, Array]:
         """μ̂ and the kernel-weighted conditional variance E[μ²|x] − μ̂² of the targets.
