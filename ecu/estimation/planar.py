@@ -118,35 +118,41 @@ class ModelInputs:
         cr, sr, tr = math.cos(delta_rear), math.sin(delta_rear), math.tan(delta_rear)
         cos_l, sin_l, tan_l = [cd, cd, cr, cr], [sd, sd, sr, sr], [td, td, tr, tr]
         R, v_min = model.R, model.v_min
-        rw = [R * w for w in wsl]
-        known = [math.isfinite(w) for w in wsl]
-        self.all_known = all(known)
-        rw_den = [max(abs(v), v_min) for v in rw]
-        fallback, gain = [], []
-        for f, c in zip(fxl, cxl, strict=True):
-            q = f / max(c, 1.0)
-            fallback.append(min(max(q, -0.1), 0.1))
-            s_lin = min(max(q, -0.05), 0.05)
+        rw, known, rw_den, fallback, fallback_abs, gain, mu_fz_half = [], [], [], [], [], [], []
+        # One pass over the wheels. `b if a < b else a` is max(a, b) and `b if a > b else a`
+        # is min(a, b) with the builtins' NaN behaviour (a is kept when the comparison is
+        # False, so a NaN in a stays NaN), without their call overhead.
+        for w, f, c, m, z in zip(wsl, fxl, cxl, mul, fzl, strict=True):
+            v = R * w
+            rw.append(v)
+            known.append(math.isfinite(w))
+            v = abs(v)
+            rw_den.append(v_min if v < v_min else v)
+            q = f / (1.0 if c < 1.0 else c)
+            lo = -0.1 if q < -0.1 else q
+            fb = 0.1 if lo > 0.1 else lo
+            fallback.append(fb)
+            fallback_abs.append(abs(fb))
+            lo = -0.05 if q < -0.05 else q
+            s_lin = 0.05 if lo > 0.05 else lo
             # Inverse of the slip definition: driving Rω = v/(1-s), braking Rω = v(1+s).
             gain.append(1.0 / (1.0 - s_lin) if s_lin >= 0.0 else 1.0 + s_lin)
-        mu_fz_half = [0.5 * m * max(z, 0.0) for m, z in zip(mul, fzl, strict=True)]
+            mu_fz_half.append(0.5 * m * (0.0 if z < 0.0 else z))
+        self.all_known = all(known)
         # Python-float copies for the single-state path (wheel_slips) and for callers.
         self.cos_l, self.sin_l, self.tan_l = cos_l, sin_l, tan_l
         self.rw_l, self.rw_den_l, self.known_l = rw, rw_den, known
         self.slip_fallback_l, self.speed_gain_l = fallback, gain
         # One array for the per-wheel rows the (2n+1)-point broadcasts of f need.
-        rows = np.array([tan_l, rw, rw_den, fallback, mu_fz_half, cxl, cal,
-                         [abs(v) for v in fallback]])
+        rows = np.array([tan_l, rw, rw_den, fallback, mu_fz_half, cxl, cal, fallback_abs])
         self.tan_d, self.rw, self.rw_den, self.slip_fallback = rows[0], rows[1], rows[2], rows[3]
         self.slip_fallback_abs = rows[7]
         self.mu_fz_half = rows[4]  # N, μ Fz / 2
         self.c_x = rows[5]  # N, longitudinal slip stiffness per wheel at its load
         self.c_alpha = rows[6]  # N/rad, cornering stiffness per wheel at its load
-        self.fx = np.asarray(fx, dtype=float)  # N, longitudinal tyre forces (wheel frame)
-        self.fz = np.asarray(fz, dtype=float)  # N, vertical loads
-        self.mu = np.asarray(mu, dtype=float)  # 1, friction estimate per wheel
-        self.wheel_speed = np.asarray(wheel_speed, dtype=float)  # rad/s (NaN where unknown)
-        self.known = np.isfinite(self.wheel_speed)
+        # fx [N, wheel frame], fz [N], mu [1], wheel_speed [rad/s, NaN where unknown] as
+        # given; arrays of them only on demand (properties below), the hot path needs none.
+        self.fx_l, self.fz_l, self.mu_l, self.wheel_speed_l = fxl, fzl, mul, wsl
 
         # Body-frame sums are affine in the lateral-force states:
         # [ΣX, ΣY, Mz] = const + Fy @ G, with Mz = Σ (x_i Y_i − y_i X_i), G row i =
@@ -165,14 +171,34 @@ class ModelInputs:
         A = np.dot(np.array([1.0, cd, sd, td, cr, sr, tr]), model.f_map_basis)
         A = A.reshape(N_STATES, _N_MAP)
         self.f_map = A
-        b = np.zeros(_N_MAP)
-        b[12:15] = sum_x * inv_m, sum_y * inv_m, mz * inv_iz
-        b[_SLIP_NUM] = rw  # NaN where the wheel speed is unknown (replaced in slip_abs)
-        self.f_offset = b
+        ax0, ay0 = sum_x * inv_m, sum_y * inv_m
+        # Offsets: the force sums, and R ω in the slip numerator (NaN where the wheel speed
+        # is unknown; _dugoff_fy replaces those slips).
+        self.f_offset = np.array([0.0] * 12 + [ax0, ay0, mz * inv_iz] + [0.0] * 9 + rw)
         H = A[:, _H_COLS]
         H[:, 3:] *= gain
         self.h_map = H
-        self.h_offset = b[_H_COLS]  # the wheel columns have no offset
+        self.h_offset = np.array([ax0, ay0, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+    @property
+    def fx(self) -> Array:
+        return np.array(self.fx_l)
+
+    @property
+    def fz(self) -> Array:
+        return np.array(self.fz_l)
+
+    @property
+    def mu(self) -> Array:
+        return np.array(self.mu_l)
+
+    @property
+    def wheel_speed(self) -> Array:
+        return np.array(self.wheel_speed_l)
+
+    @property
+    def known(self) -> NDArray[np.bool_]:
+        return np.array(self.known_l)
 
     @property
     def cos_d(self) -> Array:
@@ -326,7 +352,7 @@ class PlanarModel:
         s = (inp.rw - v_w) / np.maximum(np.abs(v_w), inp.rw_den)
         if inp.all_known:
             return s
-        return np.where(inp.known, s, inp.slip_fallback)
+        return np.where(inp.known_l, s, inp.slip_fallback)
 
     def lateral_force_target(self, X: Array, inp: ModelInputs) -> Array:
         """Dugoff lateral force (model.md 3.22-3.23 without the speed term) at each point's
@@ -345,7 +371,7 @@ class PlanarModel:
         s_abs = np.abs(Y[:, _SLIP_NUM])
         s_abs /= np.maximum(np.abs(Y[:, _VW]), inp.rw_den)
         if not inp.all_known:
-            s_abs = np.where(inp.known, s_abs, inp.slip_fallback_abs)
+            s_abs = np.where(inp.known_l, s_abs, inp.slip_fallback_abs)
         np.minimum(s_abs, _MAX_SLIP, out=s_abs)
         one_minus = 1.0 - s_abs
         cat = inp.c_alpha * tan_a
