@@ -87,23 +87,47 @@ class HypothesisCurves:
             object.__setattr__(self, "_load_index_cache", cached)
         return np.asarray(cached)
 
+    @property
+    def _by_load(self) -> Array:
+        """(n_load, 2, 3, n_mu): per load, x then y curve, (B, C, D), per μ (cached)."""
+        cached = self.__dict__.get("_by_load_cache")
+        if cached is None:
+            st = self._stack.reshape(2, 3, self.mu.size, self.loads.size)
+            cached = np.ascontiguousarray(st.transpose(3, 0, 1, 2))
+            object.__setattr__(self, "_by_load_cache", cached)
+        return np.asarray(cached)
+
     def predict(self, slip: Array, tan_alpha: Array, fz: Array) -> tuple[Array, Array]:
         """Normalised |Fx|/Fz and |Fy|/Fz per hypothesis: shapes (k, n_mu) for k wheels."""
-        s = np.abs(np.asarray(slip, dtype=float))[:, None]
-        t = np.abs(np.asarray(tan_alpha, dtype=float))[:, None]
+        s = np.abs(np.asarray(slip, dtype=float))
+        t = np.abs(np.asarray(tan_alpha, dtype=float))
         w = np.interp(fz, self.loads, self._load_index)  # fractional load index
         i0 = np.minimum(w.astype(int), self.loads.size - 1)
         i1 = np.minimum(i0 + 1, self.loads.size - 1)
-        fr = (w - i0)[:, None, None]
-        # All six curve parameters interpolated in load at once: (k, 6, n_mu).
-        st = self._stack
-        p = st[:, :, i0].transpose(2, 0, 1) * (1.0 - fr) + st[:, :, i1].transpose(2, 0, 1) * fr
-        g_x = np.cos(self.gx[1] * np.arctan(self.gx[0] * np.arctan(t)))
-        g_y = np.cos(self.gy[1] * np.arctan(self.gy[0] * s))
-        fx = p[:, 2] * np.sin(p[:, 1] * np.arctan(p[:, 0] * s)) * g_x
-        fy = p[:, 5] * np.sin(p[:, 4] * np.arctan(p[:, 3] * t)) * g_y
-        return fx, fy
+        fr = (w - i0)[:, None, None, None]
+        # Both curves' (B, C, D) interpolated in load at once: (k, 2, 3, n_mu); then both
+        # Pacejka evaluations and both combined-slip weightings as one array each (the
+        # elementwise operations of the separate x and y expressions, in their order).
+        st = self._by_load
+        p = st[i0] * (1.0 - fr) + st[i1] * fr
+        x = np.array([s, t]).T[:, :, None]  # (k, 2, 1): slip for Fx, tan α for Fy
+        pac = p[:, :, 2] * np.sin(p[:, :, 1] * np.arctan(p[:, :, 0] * x))
+        # Fx is weighted by the slip angle, cos(C_gx atan(B_gx atan t)); Fy by the slip
+        # ratio, cos(C_gy atan(B_gy s)).
+        q = np.array([np.arctan(t), s]).T
+        gb, gc = self._g_bc
+        g = np.cos(gc * np.arctan(gb * q))
+        pac *= g[:, :, None]
+        return pac[:, 0], pac[:, 1]
 
+    @property
+    def _g_bc(self) -> Array:
+        """(2, 2): B_g of the x, y weightings, then their C_g (cached)."""
+        cached = self.__dict__.get("_g_bc_cache")
+        if cached is None:
+            cached = np.array([[self.gx[0], self.gy[0]], [self.gx[1], self.gy[1]]])
+            object.__setattr__(self, "_g_bc_cache", cached)
+        return np.asarray(cached)
 
     def lateral_pair_loglik(self, y_front: float, y_rear: float, d_alpha: float,
                             fz_front: float, fz_rear: float, sigma: float) -> Array:
