@@ -1,6 +1,7 @@
 """Cost of the ECU's 10 ms step: (a) the estimator alone, (b) the whole controller step.
 
     python benchmarks/estimation_step.py [--mu 1.0 0.5] [--passes 3] [--calls DIR]
+    python benchmarks/estimation_step.py --calls DIR --against OTHER_TREE [--rounds 6]
     python benchmarks/estimation_step.py --accuracy [model.npz]   # synthetic accuracy table
 
 Inputs are what the ECU really feeds these functions: one lockstep closed loop per μ
@@ -19,6 +20,12 @@ replays them on later runs without a closed loop: run it once, then alternate be
 source trees (`PYTHONPATH=/path/to/other/tree python benchmarks/estimation_step.py --calls
 DIR`) for a before/after comparison on identical inputs. The in-loop lines need a capture.
 
+`--against OTHER_TREE` does that alternation itself, interleaved: `--rounds` rounds, each
+one child process per source tree (this one and OTHER_TREE, e.g. a `git archive` of the
+commit before a change; their order alternates from round to round), each child replaying
+the stored calls `--passes` times; the timings of all rounds are pooled per tree. On a
+shared box the load drifts during a run; interleaving spreads the drift over both trees.
+
 On a shared machine wall-time percentiles include preemption by other processes; the
 thread CPU time does not (but still sees cache and SMT interference). Quote both, with the
 load average printed on the last line.
@@ -34,6 +41,7 @@ import argparse
 import os
 import pickle
 import platform
+import subprocess
 import sys
 import tempfile
 import time
@@ -162,6 +170,67 @@ def machine() -> str:
             f"{load[1]:.1f}/{load[2]:.1f} (a load above ~1 means a shared box)")
 
 
+def load_calls(calls_dir: Path, mu: float) -> tuple[list[tuple[Any, int]], list[tuple[Any, int]]]:
+    stored = calls_dir / f"calls_mu{mu:g}.pickle"
+    if not stored.exists():
+        raise SystemExit(f"{stored}: no recorded calls (run once with --calls {calls_dir})")
+    with stored.open("rb") as f:
+        est_calls, ctl_calls = pickle.load(f)  # only files this script wrote
+    return est_calls, ctl_calls
+
+
+def child(calls_dir: Path, mus: list[float], passes: int, out: Path) -> int:
+    """Replay the stored calls with whatever `ecu` is first on sys.path; raw ns to `out`."""
+    import ecu
+
+    params = load_estimation_params()
+    model = load_friction_model(FRICTION_MODEL_FILE)
+    res: dict[str, list[int]] = {"ew": [], "ec": [], "cw": [], "cc": []}
+    for mu in mus:
+        est_calls, ctl_calls = load_calls(calls_dir, mu)
+        ew, ec = replay(lambda: Estimator(params, model), est_calls, passes)
+        cw, cc = replay(lambda: build_controller("immc", "kkt"), ctl_calls, passes)
+        for k, v in (("ew", ew), ("ec", ec), ("cw", cw), ("cc", cc)):
+            res[k] += v
+    with out.open("wb") as f:
+        pickle.dump({"ecu": str(Path(ecu.__file__).resolve().parents[1]), **res}, f)
+    return 0
+
+
+def against(other: Path, calls_dir: Path, mus: list[float], passes: int, rounds: int) -> int:
+    """Interleaved before/after comparison of this tree and `other` on the stored calls."""
+    trees = {"this tree": ROOT, "other tree": other.resolve()}
+    pooled: dict[str, dict[str, list[int]]] = {t: {"ew": [], "ec": [], "cw": [], "cc": []}
+                                              for t in trees}
+    loads = []
+    with tempfile.TemporaryDirectory() as d:
+        for r in range(rounds):
+            order = list(trees) if r % 2 == 0 else list(trees)[::-1]
+            for name in order:
+                out = Path(d) / f"r{r}.pickle"
+                env = dict(os.environ, PYTHONPATH=str(trees[name]))
+                subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", str(out),
+                                "--calls", str(calls_dir), "--passes", str(passes), "--mu",
+                                *(f"{m:g}" for m in mus)], env=env, check=True)
+                with out.open("rb") as f:
+                    got = pickle.load(f)
+                if Path(got["ecu"]) != trees[name]:
+                    raise SystemExit(f"child imported ecu from {got['ecu']}, not {trees[name]}")
+                for k in pooled[name]:
+                    pooled[name][k] += got[k]
+            loads.append(os.getloadavg()[0])
+    print(f"DLC 80 km/h, mu {' '.join(f'{m:g}' for m in mus)}, --dyc immc --allocation kkt: "
+          f"{rounds} interleaved rounds x {passes} passes per tree, load average (1 min) "
+          f"during the rounds {min(loads):.1f}-{max(loads):.1f}")
+    labels = {"ew": "(a) Estimator.step, wall", "ec": "(a) Estimator.step, thread CPU",
+              "cw": "(b) controller step, wall", "cc": "(b) controller step, thread CPU"}
+    for k, label in labels.items():
+        for name, path in trees.items():
+            print(line(f"{label} [{name}]", pooled[name][k]) + f"  {path}")
+    print(machine())
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mu", type=float, nargs="+", default=[1.0, 0.5])
@@ -170,7 +239,24 @@ def main() -> int:
                     help="store (first run) or reuse the recorded calls in DIR")
     ap.add_argument("--accuracy", nargs="?", const="", default=None, metavar="MODEL",
                     help="print the synthetic accuracy table instead (optional model .npz)")
+    ap.add_argument("--against", type=Path, default=None, metavar="TREE",
+                    help="interleaved comparison with the source tree TREE (needs --calls)")
+    ap.add_argument("--rounds", type=int, default=6,
+                    help="interleaved rounds for --against (default 6)")
+    ap.add_argument("--child", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.child is not None:
+        return child(args.calls, args.mu, args.passes, args.child)
+    if args.against is not None:
+        if args.calls is None:
+            ap.error("--against needs --calls DIR (recorded once, replayed by both trees)")
+        for mu in args.mu:  # record what is missing with this tree before comparing
+            if not (args.calls / f"calls_mu{mu:g}.pickle").exists():
+                est_calls, ctl_calls, _ = capture(mu)
+                args.calls.mkdir(parents=True, exist_ok=True)
+                with (args.calls / f"calls_mu{mu:g}.pickle").open("wb") as f:
+                    pickle.dump((est_calls, ctl_calls), f)
+        return against(args.against, args.calls, args.mu, args.passes, args.rounds)
     if args.accuracy is not None:
         accuracy(args.accuracy or None)
         print(machine())
@@ -180,8 +266,7 @@ def main() -> int:
     for mu in args.mu:
         stored = args.calls / f"calls_mu{mu:g}.pickle" if args.calls else None
         if stored is not None and stored.exists():
-            with stored.open("rb") as f:
-                est_calls, ctl_calls = pickle.load(f)  # only files this script wrote
+            est_calls, ctl_calls = load_calls(args.calls, mu)
             in_loop = None
         else:
             est_calls, ctl_calls, in_loop = capture(mu)

@@ -1,0 +1,108 @@
+"""Where the estimator's 10 ms step spends its time: thread CPU per part, on recorded calls.
+
+    python benchmarks/estimation_parts.py --calls DIR [--passes 1]
+
+DIR holds the calls recorded by `benchmarks/estimation_step.py --calls DIR`. Each part
+(a method of the estimator, the UKF, the planar model, the friction layer) is wrapped with
+a thread-CPU timer and the calls are replayed into a fresh `Estimator`; printed per part:
+calls, mean, p50 and p99 in µs. Nested parts are inside their callers (`ukf.predict`
+contains `model.f`), and the wrappers add ~1 µs per wrapped call, so read the figures as
+shares, not as the step cost (that is `estimation_step.py`). For another source tree run it
+with `PYTHONPATH=/path/to/tree`. Timings on a shared box are noisy: the load average is
+printed on the last line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pickle
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from estimation_step import machine
+
+import ecu.estimation.bayes as bayes
+import ecu.estimation.cornering as cornering
+import ecu.estimation.estimator as estimator
+import ecu.estimation.excitation as excitation
+import ecu.estimation.friction as friction
+import ecu.estimation.friction_data as friction_data
+import ecu.estimation.grnn as grnn
+import ecu.estimation.planar as planar
+import ecu.estimation.ukf as ukf
+from ecu.controller import FRICTION_MODEL_FILE
+from ecu.estimation import Estimator, load_estimation_params, load_friction_model
+
+PARTS: list[tuple[Any, str, str]] = [
+    (estimator.Estimator, "step", "Estimator.step"),
+    (estimator.Estimator, "_screen", "  input screening"),
+    (planar.PlanarModel, "inputs", "  model inputs"),
+    (ukf.UnscentedKalmanFilter, "predict", "  ukf.predict"),
+    (planar.PlanarModel, "f", "    model.f"),
+    (ukf.UnscentedKalmanFilter, "measurement_points", "  ukf.measurement_points"),
+    (planar.PlanarModel, "h", "    model.h"),
+    (ukf.UnscentedKalmanFilter, "update_points", "  ukf.update_points"),
+    (friction.FrictionEstimator, "step", "  friction step"),
+    (excitation.ExcitationClassifier, "step", "    excitation classifier"),
+    (grnn.Grnn, "predict", "    GRNN predict"),
+    (friction_data.HypothesisCurves, "predict", "    hypothesis curves"),
+    (friction_data.HypothesisCurves, "lateral_pair_loglik", "    axle-pair likelihood"),
+    (bayes.BayesMu, "update", "    Bayes update"),
+    (cornering.CorneringStiffnessRls, "step", "  cornering RLS"),
+]
+
+
+def wrap(fn: Callable[..., Any], acc: list[int]) -> Callable[..., Any]:
+    def timed(*args: Any, **kwargs: Any) -> Any:
+        c0 = time.thread_time_ns()
+        out = fn(*args, **kwargs)
+        acc.append(time.thread_time_ns() - c0)
+        return out
+    return timed
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--calls", type=Path, required=True, metavar="DIR")
+    ap.add_argument("--mu", type=float, nargs="+", default=[1.0, 0.5])
+    ap.add_argument("--passes", type=int, default=1)
+    args = ap.parse_args()
+    params = load_estimation_params()
+    model = load_friction_model(FRICTION_MODEL_FILE)
+    acc: dict[str, list[int]] = defaultdict(list)
+    for cls, name, label in PARTS:
+        setattr(cls, name, wrap(getattr(cls, name), acc[label]))
+    n_steps = 0
+    for mu in args.mu:
+        stored = args.calls / f"calls_mu{mu:g}.pickle"
+        if not stored.exists():
+            raise SystemExit(f"{stored}: record it first with benchmarks/estimation_step.py "
+                             f"--calls {args.calls}")
+        with stored.open("rb") as f:
+            est_calls = pickle.load(f)[0]  # only files estimation_step.py wrote
+        for _ in range(args.passes):
+            est = Estimator(params, model)
+            for inputs, now_ns in est_calls:
+                est.step(inputs, now_ns)
+            n_steps += len(est_calls)
+    print(f"{n_steps} replayed estimator calls (mu {' '.join(f'{m:g}' for m in args.mu)}, "
+          f"{args.passes} passes), thread CPU per call of each part:")
+    for _, _, label in PARTS:
+        us = np.asarray(acc[label], dtype=float) / 1e3
+        if us.size:
+            print(f"  {label:28s} n={us.size:6d}  mean {us.mean():7.1f}  p50 "
+                  f"{np.percentile(us, 50):7.1f}  p99 {np.percentile(us, 99):7.1f} us")
+    print(machine())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
