@@ -83,20 +83,25 @@ def vm(request: pytest.FixtureRequest) -> microvm.VmRun:
     # Not under pytest's basetemp: parallel pytest sessions of the same user rotate those out
     # while a slow boot is still writing. Kept afterwards for inspection (about 1 MB).
     results = Path(tempfile.mkdtemp(prefix="ddev-vcan-microvm-"))
-    k = dlc.time_scale()
+    # The host's side of the calibration: the guest divides its own workload time by this
+    # for the record (the slowdown); K itself comes from the guest's time alone.
+    host_workload_s = dlc.workload_seconds()
+    fixed_k = os.environ.get("DDEV_VCAN_TIME_SCALE")
     command = [
         # Only the plugins the suite needs: autoloading imports hypothesis, which costs
         # tens of seconds under emulation.
-        "env", "PYTEST_DISABLE_PLUGIN_AUTOLOAD=1", f"DDEV_VCAN_TIME_SCALE={k!r}",
+        "env", "PYTEST_DISABLE_PLUGIN_AUTOLOAD=1",
+        f"{dlc.HOST_WORKLOAD_ENV}={host_workload_s!r}",
+        *([f"DDEV_VCAN_TIME_SCALE={fixed_k}"] if fixed_k else []),
         sys.executable, "-m", "pytest", "-q", "-p", "pytest_timeout", "-p", "no:cacheprovider",
         "-m", "vcan", f"--junitxml={results / 'junit.xml'}", "tests/vcan",
     ]
     if not dlc.enabled():
         command[-1:-1] = ["--deselect", f"tests/vcan/test_vcan_dlc.py::{INNER_DLC_TEST}"]
-    # The same DLC on the embedded bus (real time, same K) and in lockstep, on the host while
-    # the guest runs: at K >= 10 the real-time twin needs a tenth of a core, and the guest
-    # takes longer than both anyway.
-    twins = threading.Thread(target=_run_twins, args=(results, k), daemon=True)
+    # The same DLC on the embedded bus (real time, the K the guest chose) and in lockstep, on
+    # the host while the guest runs: at K >= 10 the real-time twin needs a tenth of a core,
+    # and the guest takes longer than both anyway.
+    twins = threading.Thread(target=_run_twins, args=(results,), daemon=True)
     if dlc.enabled():
         twins.start()
     outcome = microvm.run(command, results, VM_TIMEOUT_S, tools=tools)
@@ -105,9 +110,12 @@ def vm(request: pytest.FixtureRequest) -> microvm.VmRun:
     if (results / dlc.RUN_DIR / "summary.json").exists():
         _attach_canbusload(results)
     started = "never" if outcome.to_command_s is None else f"{outcome.to_command_s:.1f} s"
-    line = (f"microVM: guest command started after {started} (guest uptime "
+    compiled = "" if outcome.compile_s is None else f"precompile {outcome.compile_s:.1f} s, "
+    line = (f"microVM: {compiled}guest command started after {started} (guest uptime "
             f"{outcome.guest_boot_s} s), VM gone after {outcome.wall_s:.1f} s, "
             f"exit {outcome.returncode}; results in {results}")
+    if dlc.enabled():
+        line += "\n" + _calibration_line(results)
     (results / microvm.STATE_DIR / "timing.txt").write_text(line + "\n")
     # The boot time is a figure worth seeing on every run, not only when a test fails.
     reporter = request.config.pluginmanager.get_plugin("terminalreporter")
@@ -139,9 +147,36 @@ def _reused(results: Path) -> microvm.VmRun:
 TWIN_TIMEOUT_S = 1800.0
 EMBEDDED_TWIN = "host-embedded"   # run directories of the twins, in the results directory
 LOCKSTEP_TWIN = "host-lockstep"
+CALIBRATION_KEY = "vcan_time_scale"  # the summary.json key this suite adds with it
 
 
-def _run_twins(results: Path, k: float) -> None:
+def _calibration(results: Path) -> dict[str, Any] | None:
+    path = results / dlc.CALIBRATION
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _calibration_line(results: Path) -> str:
+    cal = _calibration(results)
+    if cal is None:
+        return "vcan0 DLC: the guest wrote no calibration (it never reached the DLC test)"
+    slowdown = "?" if cal["slowdown"] is None else f"{cal['slowdown']:g}x"
+    return (f"vcan0 DLC: K={cal['time_scale']:g} ({cal['source']}; calibrated "
+            f"{cal['calibrated_time_scale']:g} in [{cal['k_range'][0]:g}, "
+            f"{cal['k_range'][1]:g}]{', clamped' if cal['clamped_to_k_max'] else ''}): guest "
+            f"workload {cal['guest_workload_s']:g} s, host {cal['host_workload_s']} s "
+            f"(slowdown {slowdown}); the loop needs {cal['guest_need_cpu_s_per_scenario_s']:g} "
+            f"guest CPU s per scenario s, i.e. {cal['expected_guest_load']:.0%} of the vCPU "
+            f"at that K (margin {cal['margin']:g})")
+
+
+def _run_twins(results: Path) -> None:
+    # K is the guest's choice: wait for its calibration (written before its DLC starts).
+    end = time.monotonic() + VM_TIMEOUT_S
+    while (cal := _calibration(results)) is None:
+        if time.monotonic() > end:
+            return
+        time.sleep(1.0)
+    k = float(cal["time_scale"])
     for name, bus in ((EMBEDDED_TWIN, f"embedded:vcantwin{os.getpid()}"),
                       (LOCKSTEP_TWIN, "lockstep")):
         with (results / f"{name}.out").open("w") as out:
@@ -172,6 +207,7 @@ def _attach_canbusload(results: Path) -> None:
     summary = read_summary(run_dir)
     summary[dlc.CANBUSLOAD_KEY] = dlc.canbusload_entry(
         text, int(info["bitrate"]), info["can_utils"], from_log, fd, len(frames) - fd)
+    summary[CALIBRATION_KEY] = _calibration(results)
     write_json_atomic(run_dir / "summary.json", summary)
 
 
@@ -279,18 +315,42 @@ def _candump(vm: microvm.VmRun) -> list[Any]:
     return dlc.read_candump_log(vm.results_dir / dlc.CANDUMP_LOG)
 
 
+# Keeping up: at least this fraction of the plant's 1 ms steps (x K) met their deadline, and
+# at most this fraction of the ECU's 1 ms task cycles overran. The host's own real-time run
+# at K = 1 on a quiet box has 99.3 % and 0.2 % (docs/vcan.md).
+MIN_PLANT_ON_TIME = 0.95
+MAX_ECU_OVERRUN_FRACTION = 0.05
+
+
+def _k(vm: microvm.VmRun) -> float:
+    cal = _calibration(vm.results_dir)
+    if cal is None:
+        _fail_with_console(vm, "the guest wrote no calibration (its DLC test never started)")
+    assert cal is not None
+    return float(cal["time_scale"])
+
+
 def test_dlc_on_vcan0_completes_the_manoeuvre_time_scaled(vm: microvm.VmRun) -> None:
     s = _summary(vm)
-    k = dlc.time_scale()
-    assert s["complete"] is True, s.get("incomplete_reason")
+    k = _k(vm)
+    assert s[CALIBRATION_KEY]["time_scale"] == k
     assert (s["mode"], s["bus"]["spec"], s["time_scale"]) == ("realtime", "socketcan:vcan0", k)
+    # Keeping up at this K comes first: a guest that fell behind fails here with how late it
+    # was and what the calibration expected, not later on a verdict it missed by luck.
+    lateness = (", ".join(_overruns(s, task) for task in ("ecu_1ms", "ecu_10ms", "plant_1ms"))
+                + f"; plant steps on time {s['plant_steps_on_time']}, real-time factor "
+                f"{s['real_time_factor']} (1/K = {1 / k:.4f})")
+    print(f"vcan0 DLC at K={k:g}: {lateness}\n{_calibration_line(vm.results_dir)}")
+    behind = (f"the guest did not keep up at K={k:g}: {lateness}; "
+              f"{_calibration_line(vm.results_dir)}")
+    assert s["plant_steps_on_time"] is not None, f"no plant timing: {s.get('failure')}"
+    assert s["plant_steps_on_time"] >= MIN_PLANT_ON_TIME, behind
+    ecu = s["timing"].get("ecu_1ms")
+    if ecu and ecu.get("cycles"):
+        assert ecu["overruns"] <= MAX_ECU_OVERRUN_FRACTION * ecu["cycles"], behind
+    assert s["complete"] is True, s.get("incomplete_reason")
     assert s["verdicts"] and all(v["pass"] for v in s["verdicts"].values()), s["verdicts"]
     assert s["e2e_errors"] == {}
-    # Keeping up at this K: the plant's steps met their deadline and the ECU's tasks ran
-    # (their overrun counts are printed by the summary line below and in docs/vcan.md).
-    line = ", ".join(_overruns(s, task) for task in ("ecu_1ms", "ecu_10ms", "plant_1ms"))
-    print(f"vcan0 DLC at K={k:g}: {line}; plant steps on time {s['plant_steps_on_time']}")
-    assert s["plant_steps_on_time"] >= 0.95
 
 
 def _overruns(s: dict[str, Any], task: str) -> str:
@@ -318,7 +378,7 @@ def test_dlc_candump_log_decodes_and_has_every_message_at_its_scaled_period(
                          []).append(msg.timestamp)
     periods = {m.name: m.cycle_time_ns / 1e6 for m in net}
     assert set(periods) == {m.name for m in db.messages}  # every DBC message is checked
-    assert dlc.period_problems(times, periods, dlc.time_scale(), PERIOD_TOL) == []
+    assert dlc.period_problems(times, periods, _k(vm), PERIOD_TOL) == []
     # candump and the session's recorder listen to the same vcan0: the same frames, each
     # message's payloads in the same order, and candump already recording at the first.
     recorded = list(read_bus_log(vm.results_dir / dlc.RUN_DIR / "bus.log"))
@@ -364,7 +424,17 @@ METRIC_TOL = {"peak_path_error_m": 0.03, "lane_margin_min_m": 0.03, "max_abs_ay_
 def test_dlc_same_verdicts_on_vcan0_and_on_the_host(vm: microvm.VmRun, twin: str) -> None:
     ours, theirs = _summary(vm), _summary(vm, twin)
     assert theirs["complete"] is True, theirs.get("incomplete_reason")
-    assert theirs["scenario"]["params"] == ours["scenario"]["params"]  # same scenario, seed
+    # The same scenario (every parameter, the noise seed among them) and session options, on
+    # the other bus; the embedded twin also at the same K (lockstep runs in virtual time).
+    assert theirs["scenario"]["params"] == ours["scenario"]["params"]
+    same = ("scenario", "seed", "speed_kmh", "dyc", "allocation", "faults", "sets", "mu",
+            "duration_s")
+    assert {key: theirs["options"][key] for key in same} == {
+        key: ours["options"][key] for key in same}
+    assert theirs["mode"] == ("lockstep" if twin == LOCKSTEP_TWIN else "realtime")
+    if twin == EMBEDDED_TWIN:
+        assert theirs["bus"]["spec"].startswith("embedded:")
+        assert theirs["time_scale"] == ours["time_scale"] == _k(vm)
     assert ({k: v["pass"] for k, v in ours["verdicts"].items()}
             == {k: v["pass"] for k, v in theirs["verdicts"].items()})
     for key, tol in METRIC_TOL.items():
@@ -410,6 +480,8 @@ def test_guest_script_is_valid_sh_and_quotes_the_command(tmp_path: Path) -> None
 
 def test_fast_paths_never_hide_the_results_dir(tmp_path: Path) -> None:
     assert Path("/usr") in microvm.fast_paths(tmp_path)
+    # The interpreter's stdlib (pyenv's here, outside /usr) is on the cached mount too.
+    assert Path(sys.base_prefix).resolve() in microvm.fast_paths(tmp_path)
     inside_project = microvm.PROJECT_ROOT / "build" / "results"
     assert microvm.PROJECT_ROOT not in microvm.fast_paths(inside_project)
 
@@ -438,7 +510,7 @@ def test_run_reports_the_guest_exit_status_and_start(tmp_path: Path) -> None:
     state = results / microvm.STATE_DIR
     tools = _fake_vng(tmp_path, f"echo 1.5 > {state / microvm.STARTED_FILE}\n"
                                 f"echo 7 > {state / microvm.EXIT_FILE}\necho console-text\n")
-    outcome = microvm.run(["true"], results, 30, tools=tools)
+    outcome = microvm.run(["true"], results, 30, tools=tools, compile_first=False)
     assert (outcome.returncode, outcome.guest_boot_s, outcome.timed_out) == (7, 1.5, False)
     assert outcome.to_command_s is not None and outcome.to_command_s <= outcome.wall_s
     assert "console-text" in outcome.output and not outcome.ok
@@ -448,11 +520,34 @@ def test_run_kills_the_whole_group_on_timeout(tmp_path: Path) -> None:
     pid_file = tmp_path / "child.pid"
     # The fake vng starts a child (like vng starts qemu) and waits for it.
     tools = _fake_vng(tmp_path, f"sleep 60 &\necho $! > {pid_file}\nwait\n")
-    outcome = microvm.run(["true"], tmp_path / "results", 1.0, tools=tools)
+    outcome = microvm.run(["true"], tmp_path / "results", 1.0, tools=tools, compile_first=False)
     assert outcome.timed_out and outcome.returncode is None and not outcome.ok
     assert outcome.wall_s < 15
     child = int(pid_file.read_text())
     assert _gone(child, within_s=5.0), f"child {child} of the fake vng survived the timeout"
+
+
+def test_precompile_writes_current_bytecode_the_guest_can_use(tmp_path: Path) -> None:
+    package = tmp_path / "dbc"
+    package.mkdir()
+    source = package / "mod.py"
+    source.write_text("VALUE = 42\n")
+    (tmp_path / "notours").mkdir()
+    (tmp_path / "notours" / "other.py").write_text("X = 1\n")
+    seconds = microvm.precompile(tmp_path)
+    assert seconds >= 0
+    pyc = Path(importlib.util.cache_from_source(str(source)))
+    assert pyc.exists()
+    # The .pyc header (PEP 552, timestamp mode) records the source's mtime and size: the
+    # guest's import system accepts it without recompiling exactly when they match.
+    header = pyc.read_bytes()[:16]
+    assert header[:4] == importlib.util.MAGIC_NUMBER
+    assert int.from_bytes(header[4:8], "little") == 0  # flags: timestamp-based
+    stat = source.stat()
+    assert int.from_bytes(header[8:12], "little") == int(stat.st_mtime)
+    assert int.from_bytes(header[12:16], "little") == stat.st_size
+    # Only the project's packages are compiled, not whatever else is in the directory.
+    assert not (tmp_path / "notours" / "__pycache__").exists()
 
 
 def _gone(pid: int, within_s: float) -> bool:
@@ -470,7 +565,8 @@ def _gone(pid: int, within_s: float) -> bool:
 
 
 def test_run_without_exit_status_means_the_command_never_finished(tmp_path: Path) -> None:
-    outcome = microvm.run(["true"], tmp_path / "r", 30, tools=_fake_vng(tmp_path, "exit 1\n"))
+    outcome = microvm.run(["true"], tmp_path / "r", 30, tools=_fake_vng(tmp_path, "exit 1\n"),
+                          compile_first=False)
     assert (outcome.returncode, outcome.vng_returncode, outcome.to_command_s) == (None, 1, None)
 
 
@@ -549,6 +645,42 @@ def test_parse_canbusload_reads_interval_lines_only() -> None:
     assert not blind["sees_fd_frames"] and "cannot see CAN FD frames" in blind["note"]
     seeing = dlc.canbusload_entry(text, 1000000, "2023.03-1", {}, 50, 0)
     assert seeing["sees_fd_frames"] and seeing["frames_counted"] == 805
+
+
+def test_choose_time_scale_follows_the_guest_and_stays_in_range(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(dlc, "LOOP_COST_UNITS", 10.0)
+    monkeypatch.setattr(dlc, "K_MARGIN", 2.0)
+    # need = margin x units x guest workload seconds, rounded up: 2 x 10 x 1.01 = 20.2 -> 21
+    assert dlc.choose_time_scale(1.01) == (21.0, False)
+    assert dlc.choose_time_scale(0.01) == (dlc.K_MIN, False)   # a fast guest: the floor
+    assert dlc.choose_time_scale(100.0) == (dlc.K_MAX, True)   # too slow: capped, flagged
+    assert dlc.choose_time_scale(dlc.K_MAX / 20.0) == (dlc.K_MAX, False)  # exactly at the cap
+
+
+def test_calibrate_records_its_inputs_and_honours_a_fixed_k(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(dlc, "workload_seconds", lambda: 2.0)
+    monkeypatch.setenv(dlc.HOST_WORKLOAD_ENV, "0.08")
+    monkeypatch.delenv("DDEV_VCAN_TIME_SCALE", raising=False)
+    cal = dlc.calibrate(tmp_path)
+    assert cal == json.loads((tmp_path / dlc.CALIBRATION).read_text())
+    k, clamped = dlc.choose_time_scale(2.0)
+    assert (cal["time_scale"], cal["source"], cal["clamped_to_k_max"]) == (
+        k, "calibration", clamped)
+    assert cal["slowdown"] == 25.0
+    assert cal["expected_guest_load"] == pytest.approx(
+        dlc.LOOP_COST_UNITS * 2.0 / k, abs=1e-3)
+    monkeypatch.setenv("DDEV_VCAN_TIME_SCALE", "33")
+    fixed = dlc.calibrate(tmp_path)
+    assert (fixed["time_scale"], fixed["source"], fixed["calibrated_time_scale"]) == (
+        33.0, "DDEV_VCAN_TIME_SCALE", k)
+
+
+def test_workload_seconds_measures_cpu_work() -> None:
+    # Twice the rounds cost about twice the CPU (best of 3 each; generous for a busy box).
+    one, two = dlc.workload_seconds(5_000), dlc.workload_seconds(10_000)
+    assert one > 0 and 1.3 < two / one < 3.0
 
 
 def test_period_problems_find_wrong_period_missing_and_thin_messages() -> None:

@@ -70,7 +70,8 @@ class VmRun:
     `returncode` is the guest command's exit status (None when it never finished: boot
     failure, crash or timeout). `wall_s` is the host's wall time for the whole boot;
     `to_command_s` the host's wall time until the guest command started (None if it never
-    did); `guest_boot_s` the guest's own uptime at that moment.
+    did); `guest_boot_s` the guest's own uptime at that moment; `compile_s` the host's
+    seconds in precompile() before the boot (None when it was not run).
     """
 
     returncode: int | None
@@ -81,6 +82,7 @@ class VmRun:
     timed_out: bool
     output: str
     results_dir: Path
+    compile_s: float | None = None
 
     @property
     def ok(self) -> bool:
@@ -166,11 +168,14 @@ def probe() -> VmTools:
 def fast_paths(results_dir: Path) -> list[Path]:
     """Directories the guest re-mounts from the cached 9p root.
 
-    /usr (interpreter, stdlib, can-utils), the virtualenv and the project. A directory that
-    contains the results directory is left out: the bind mount would hide the shared one.
+    /usr (can-utils, the system libraries), the interpreter's own prefix (its stdlib: under
+    /usr for a distribution Python, elsewhere for a pyenv or uv one), the virtualenv and the
+    project. A directory that contains the results directory is left out: the bind mount
+    would hide the shared one.
     """
     venv = Path(sys.prefix).resolve()
-    paths = [Path("/usr"), venv, PROJECT_ROOT]
+    base = Path(sys.base_prefix).resolve()
+    paths = [Path("/usr"), base, venv, PROJECT_ROOT]
     results = results_dir.resolve()
     kept: list[Path] = []
     for path in paths:
@@ -178,6 +183,31 @@ def fast_paths(results_dir: Path) -> list[Path]:
             continue
         kept.append(path)
     return kept
+
+
+# What the guest imports from the project; compiled on the host before a boot (precompile()).
+PROJECT_PACKAGES = ("dbc", "plant", "ecu", "tools", "tests")
+
+
+def precompile(project: Path = PROJECT_ROOT) -> float:
+    """Write the byte-code of the project and the virtualenv on the host; return seconds.
+
+    The guest sees these files read-only, so a module without an up-to-date .pyc is compiled
+    again in every guest process, at emulation speed. An editable install is never compiled
+    by pip, and this project's workers run with PYTHONDONTWRITEBYTECODE=1, so without this
+    every guest process compiled the whole project. compileall writes regardless of that
+    variable, and skips files whose .pyc is current (a second call costs only the stats).
+    """
+    import compileall
+
+    start = time.monotonic()
+    dirs = [project / name for name in PROJECT_PACKAGES if (project / name).is_dir()]
+    dirs += [Path(p) for p in sys.path if p.startswith(sys.prefix) and p.endswith("-packages")]
+    for directory in dirs:
+        # quiet=2: only errors; a file that does not compile (a test fixture) is not ours
+        # to fail on here, the guest would report it when importing.
+        compileall.compile_dir(directory, quiet=2, workers=1)
+    return time.monotonic() - start
 
 
 def guest_script(command: Sequence[str], results_dir: Path, cwd: Path,
@@ -242,7 +272,8 @@ def vng_argv(tools: VmTools, script: Path, results_dir: Path, memory_mb: int,
 
 def run(command: Sequence[str], results_dir: Path, timeout_s: float, *,
         memory_mb: int = 1024, cpus: int = 1, cwd: Path = PROJECT_ROOT,
-        tools: VmTools | None = None) -> VmRun:
+        tools: VmTools | None = None, compile_first: bool = True,
+        binds: Sequence[Path] | None = None) -> VmRun:
     """Boot once, run `command` in `cwd` with vcan0 up, and return when the guest is gone.
 
     One vCPU by default: with two, the guest's vcan delivered frames out of order to one of
@@ -253,6 +284,8 @@ def run(command: Sequence[str], results_dir: Path, timeout_s: float, *,
 
     The guest sees `results_dir` read-write at the same path (and as $DDEV_VCAN_RESULTS).
     After `timeout_s` the whole qemu process group is killed and `timed_out` is set.
+    `compile_first` runs precompile() on the host before the boot (its seconds are in
+    `compile_s`); `binds` replaces fast_paths() (for measuring what the cached mounts save).
     """
     if not command:
         raise HilError("microvm: no command given to run inside the VM")
@@ -265,7 +298,9 @@ def run(command: Sequence[str], results_dir: Path, timeout_s: float, *,
     for stale in (STARTED_FILE, EXIT_FILE):
         (state / stale).unlink(missing_ok=True)
     script = state / "guest.sh"
-    script.write_text(guest_script(command, results_dir, cwd, fast_paths(results_dir)))
+    compile_s = precompile() if compile_first else None
+    binds = fast_paths(results_dir) if binds is None else binds
+    script.write_text(guest_script(command, results_dir, cwd, binds))
     argv = vng_argv(tools, script, results_dir, memory_mb, cpus)
 
     env = dict(os.environ)
@@ -301,6 +336,7 @@ def run(command: Sequence[str], results_dir: Path, timeout_s: float, *,
         timed_out=timed_out,
         output=console.read_text(errors="replace"),
         results_dir=results_dir,
+        compile_s=compile_s,
     )
 
 

@@ -24,9 +24,9 @@ from vcan_dlc import (
     RUN_DIR,
     RUN_INFO,
     RUN_OUT,
+    calibrate,
     dbc_bitrate,
     run_argv,
-    time_scale,
 )
 from vcan_tools import raise_socket_buffers, start_can_utils, stop_tools
 
@@ -54,7 +54,9 @@ def _settle(path: Path) -> None:
 # K x 10 s of scenario plus three Python processes importing at ~100x their host cost.
 @pytest.mark.timeout(2400)
 def test_closed_loop_dlc_on_vcan0(results_dir: Path) -> None:
-    k = time_scale()
+    # First, before anything else loads the guest: how slow is it, and so which K. The host
+    # waits for this file to start its twins at the same K.
+    k = calibrate(results_dir)["time_scale"]
     bitrate = dbc_bitrate()
     raise_socket_buffers()
     out = results_dir / RUN_DIR

@@ -19,8 +19,6 @@ SEED = 1
 # touches a cone (lane margin -0.024 m, no_cone_hit FAIL), so it cannot show "completes the
 # manoeuvre"; at 60 km/h the lockstep margin is +0.059 m.
 SPEED_KMH = 60.0
-# Wall seconds per scenario second. Chosen from the measured guest: see docs/vcan.md.
-DEFAULT_TIME_SCALE = 40.0
 
 RUN_DIR = "dlc"                      # the run directory, inside the results directory
 CANDUMP_LOG = "dlc-candump.log"      # stock `candump -L -d vcan0`
@@ -65,14 +63,113 @@ def enabled() -> bool:
     return os.environ.get(DLC_ENV, DLC_DEFAULT) != "0"
 
 
-def time_scale() -> float:
-    return float(os.environ.get("DDEV_VCAN_TIME_SCALE", DEFAULT_TIME_SCALE))
+# --- choosing K from a calibration in the guest -------------------------------------------
+# A fixed workload in the interpreter's own kind of work (float arithmetic, list and dict
+# traffic, struct packing like the codec's), timed as process CPU seconds, best of
+# WORKLOAD_REPEATS: the slowdown of the guest against the host is the ratio of the two.
+WORKLOAD_ROUNDS = 20_000
+WORKLOAD_REPEATS = 3
 
 
-def run_argv(python: str, bus: str, k: float, out: Path) -> list[str]:
-    """`ddev-hil run` for the suite's scenario on `bus` (socketcan:vcan0 or embedded:NAME)."""
-    return [python, "-m", "tools.cli", "run", SCENARIO, "--bus", bus, "--seed", str(SEED),
+def workload_seconds(rounds: int = WORKLOAD_ROUNDS, repeats: int = WORKLOAD_REPEATS) -> float:
+    """CPU seconds of the calibration workload (the fastest of `repeats`)."""
+    import struct
+    import time as _time
+
+    best = float("inf")
+    for _ in range(repeats):
+        start = _time.process_time()
+        acc, table = 0.0, {}
+        pack = struct.Struct("<4hBB").pack
+        for i in range(rounds):
+            x = [0.001 * (i + j) for j in range(4)]
+            y = [v * v - 0.5 * v + 1.0 for v in x]
+            acc += sum(y) / (1.0 + abs(acc))
+            table[i & 255] = pack(*(int(v * 50) for v in y), i & 255, 0)
+        best = min(best, _time.process_time() - start)
+        if acc < 0 or len(table) != min(rounds, 256):  # keeps the work from being skipped
+            raise AssertionError("calibration workload computed nonsense")
+    return best
+
+
+# The closed loop's cost in workload units: host CPU seconds that plant, ECU and session
+# together spend per scenario second (imports excluded), divided by the host's
+# workload_seconds() at the same time. Measured on the dev box (docs/vcan.md, "Choosing K"):
+# both figures scale with the machine, so their ratio carries over to other hosts.
+LOOP_COST_UNITS = 25.0
+# The guest must be idle at least this fraction of the time at the chosen K: the closed loop
+# gets one emulated CPU, and its 1 ms tasks (x K) must absorb preemption by the busy host.
+K_MARGIN = 2.0
+# K outside this range is not chosen. Below K_MIN no guest is fast enough to trust (the
+# issue's 15x slowdown on a quiet box already needs ~17 guest CPU s per scenario s). Above
+# K_MAX the DLC alone would cost more than K_MAX x 10 s = 1000 s of CI time: a guest that slow
+# runs at K_MAX and fails loudly on its lateness checks instead (the summary says how late).
+K_MIN, K_MAX = 10.0, 100.0
+CALIBRATION = "dlc-calibration.json"  # what the guest measured and chose, in the results dir
+
+
+def choose_time_scale(guest_workload_s: float) -> tuple[float, bool]:
+    """K for a guest whose workload_seconds() is `guest_workload_s`: the loop's need in
+    guest CPU seconds per scenario second, x K_MARGIN, rounded up to a whole number, and
+    clamped to [K_MIN, K_MAX]. The flag says whether the clamp to K_MAX cut it short (the
+    run is then expected to fall behind and fail on its lateness checks)."""
+    import math
+
+    need = K_MARGIN * LOOP_COST_UNITS * guest_workload_s
+    k = max(K_MIN, float(math.ceil(need)))
+    return min(k, K_MAX), k > K_MAX
+
+
+HOST_WORKLOAD_ENV = "DDEV_VCAN_HOST_WORKLOAD_S"  # the host's workload_seconds(), for the record
+
+
+def calibrate(results_dir: Path) -> dict[str, Any]:
+    """Time the workload here (the guest), choose K, write CALIBRATION atomically, return it.
+
+    DDEV_VCAN_TIME_SCALE, when set, fixes K instead (the measurement is still recorded).
+    """
+    import json
+
+    guest_s = workload_seconds()
+    chosen, clamped = choose_time_scale(guest_s)
+    fixed = os.environ.get("DDEV_VCAN_TIME_SCALE")
+    host = os.environ.get(HOST_WORKLOAD_ENV)
+    host_s = float(host) if host else None
+    k = float(fixed) if fixed else chosen
+    need = LOOP_COST_UNITS * guest_s
+    record: dict[str, Any] = {
+        "time_scale": k,
+        "source": "DDEV_VCAN_TIME_SCALE" if fixed else "calibration",
+        "calibrated_time_scale": chosen,
+        "clamped_to_k_max": clamped,
+        "k_range": [K_MIN, K_MAX],
+        "margin": K_MARGIN,
+        "loop_cost_units": LOOP_COST_UNITS,
+        "guest_workload_s": round(guest_s, 4),
+        "host_workload_s": host_s,
+        "slowdown": round(guest_s / host_s, 1) if host_s else None,
+        # Guest CPU seconds the loop needs per scenario second, and per wall second at K.
+        "guest_need_cpu_s_per_scenario_s": round(need, 2),
+        "expected_guest_load": round(need / k, 3),
+    }
+    tmp = results_dir / (CALIBRATION + ".tmp")
+    tmp.write_text(json.dumps(record, indent=2) + "\n")
+    tmp.replace(results_dir / CALIBRATION)
+    return record
+
+
+RUNNER = Path(__file__).resolve().parent / "vcan_run.py"  # `ddev-hil run` minus the report
+
+
+def run_argv(python: str, bus: str, k: float, out: Path,
+             duration_s: float | None = None) -> list[str]:
+    """`ddev-hil run` (without the report: vcan_run.py) for the suite's scenario on `bus`
+    (socketcan:vcan0, embedded:NAME or lockstep)."""
+    argv = [python, str(RUNNER), SCENARIO, "--bus", bus, "--seed", str(SEED),
             "--speed-kmh", repr(SPEED_KMH), "--time-scale", repr(k), "--out", str(out)]
+    if duration_s is not None:
+        argv += ["--duration", repr(duration_s)]
+    return argv
 
 
 def parse_canbusload(text: str) -> list[dict[str, int]]:
