@@ -176,6 +176,8 @@ def _run_twins(results: Path) -> None:
         if time.monotonic() > end:
             return
         time.sleep(1.0)
+    if not cal["runs"]:
+        return  # the guest failed at once: it is too slow to keep up (its reason says why)
     k = float(cal["time_scale"])
     for name, bus in ((EMBEDDED_TWIN, f"embedded:vcantwin{os.getpid()}"),
                       (LOCKSTEP_TWIN, "lockstep")):
@@ -304,8 +306,11 @@ def _summary(vm: microvm.VmRun, name: str = dlc.RUN_DIR) -> dict[str, Any]:
     if not dlc.enabled():
         pytest.skip(dlc.DISABLED_REASON)
     path = vm.results_dir / name / "summary.json"
+    cal = _calibration(vm.results_dir)
+    if cal is not None and not cal["runs"]:
+        pytest.fail(cal["not_run_reason"])
     if not path.exists():
-        _fail_with_console(vm, f"no {name}/summary.json")
+        _fail_with_console(vm, f"no {name}/summary.json ({_calibration_line(vm.results_dir)})")
     return read_summary(path)
 
 
@@ -671,10 +676,20 @@ def test_calibrate_records_its_inputs_and_honours_a_fixed_k(
     assert cal["slowdown"] == 25.0
     assert cal["expected_guest_load"] == pytest.approx(
         dlc.LOOP_COST_UNITS * 2.0 / k, abs=1e-3)
+    assert cal["runs"] is (k >= dlc.LOOP_COST_UNITS * 2.0) and cal["not_run_reason"] is None
     monkeypatch.setenv("DDEV_VCAN_TIME_SCALE", "33")
     fixed = dlc.calibrate(tmp_path)
     assert (fixed["time_scale"], fixed["source"], fixed["calibrated_time_scale"]) == (
         33.0, "DDEV_VCAN_TIME_SCALE", k)
+    # A guest that could not keep up at K_MAX even with its vCPU fully busy is not run.
+    monkeypatch.delenv("DDEV_VCAN_TIME_SCALE")
+    slow_s = 1.01 * dlc.K_MAX / dlc.LOOP_COST_UNITS
+    monkeypatch.setattr(dlc, "workload_seconds", lambda: slow_s)
+    slow = dlc.calibrate(tmp_path)
+    assert (slow["time_scale"], slow["clamped_to_k_max"], slow["runs"]) == (
+        dlc.K_MAX, True, False)
+    assert slow["not_run_reason"].startswith("guest too slow for the DLC on vcan0")
+    assert f"needs {dlc.LOOP_COST_UNITS * slow_s:.0f} guest CPU s" in slow["not_run_reason"]
 
 
 def test_workload_seconds_measures_cpu_work() -> None:

@@ -56,7 +56,10 @@ def _settle(path: Path) -> None:
 def test_closed_loop_dlc_on_vcan0(results_dir: Path) -> None:
     # First, before anything else loads the guest: how slow is it, and so which K. The host
     # waits for this file to start its twins at the same K.
-    k = calibrate(results_dir)["time_scale"]
+    cal = calibrate(results_dir)
+    if not cal["runs"]:
+        pytest.fail(cal["not_run_reason"])
+    k = cal["time_scale"]
     bitrate = dbc_bitrate()
     raise_socket_buffers()
     out = results_dir / RUN_DIR

@@ -152,6 +152,13 @@ def calibrate(results_dir: Path) -> dict[str, Any]:
         "guest_need_cpu_s_per_scenario_s": round(need, 2),
         "expected_guest_load": round(need / k, 3),
     }
+    # Not worth K x 10 s of CI time when even a fully busy vCPU could not keep up at the
+    # chosen K: that guest fails at once, with these figures. A K fixed by hand always runs.
+    record["runs"] = bool(fixed) or need <= k
+    record["not_run_reason"] = None if record["runs"] else (
+        f"guest too slow for the DLC on vcan0: its calibration workload took {guest_s:.2f} s "
+        f"(host {host_s} s), so the closed loop needs {need:.0f} guest CPU s per scenario s, "
+        f"more than the {k:g} wall s per scenario s of K_MAX = {K_MAX:g}")
     tmp = results_dir / (CALIBRATION + ".tmp")
     tmp.write_text(json.dumps(record, indent=2) + "\n")
     tmp.replace(results_dir / CALIBRATION)
