@@ -34,9 +34,24 @@ from tools.rundir import read_bus_log, read_summary, write_json_atomic
 from tools.runlog import bus_summary
 
 HERE = Path(__file__).resolve().parent
-# Emulation on a shared 2-core box: the closed-loop DLC alone is K x 10 s of wall time plus
-# the imports of three Python processes at ~100x their host cost.
-VM_TIMEOUT_S = 2700.0
+
+
+def _helper(name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, HERE / "vcan" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+traffic = _helper("vcan_traffic")
+dlc = _helper("vcan_dlc")
+
+
+# Emulation on a shared 2-core box: the boot (up to ~4 min), the DLC's session (at most
+# run_timeout_s(K_MAX) = 2400 s: K x 10 s plus the imports of three Python processes at
+# ~100x their host cost), then the exchange and up/down tests (up to ~8 min measured).
+VM_TIMEOUT_S = 240.0 + dlc.run_timeout_s(dlc.K_MAX) + 600.0
 INNER_DLC_TEST = "test_closed_loop_dlc_on_vcan0"
 INNER_TESTS = {
     "test_two_processes_exchange_fd_and_classic_frames",
@@ -52,18 +67,6 @@ CANBUSLOAD_LINE = re.compile(
 FD_FLAGS = re.compile(r"^\(\S+\) \S+ [0-9A-F]+##(?P<flags>[0-9A-F])")
 
 pytestmark = pytest.mark.timeout(VM_TIMEOUT_S + 120)
-
-
-def _helper(name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, HERE / "vcan" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-traffic = _helper("vcan_traffic")
-dlc = _helper("vcan_dlc")
 
 
 # Re-check the artefacts of an earlier boot (its results directory) without booting again:

@@ -21,12 +21,14 @@ import pytest
 from vcan_dlc import (
     CANBUSLOAD_TXT,
     CANDUMP_LOG,
+    K_MAX,
     RUN_DIR,
     RUN_INFO,
     RUN_OUT,
     calibrate,
     dbc_bitrate,
     run_argv,
+    run_timeout_s,
 )
 from vcan_tools import raise_socket_buffers, start_can_utils, stop_tools
 
@@ -52,7 +54,7 @@ def _settle(path: Path) -> None:
 
 
 # K x 10 s of scenario plus three Python processes importing at ~100x their host cost.
-@pytest.mark.timeout(2400)
+@pytest.mark.timeout(run_timeout_s(K_MAX) + 300)
 def test_closed_loop_dlc_on_vcan0(results_dir: Path) -> None:
     # First, before anything else loads the guest: how slow is it, and so which K. The host
     # waits for this file to start its twins at the same K.
@@ -77,7 +79,7 @@ def test_closed_loop_dlc_on_vcan0(results_dir: Path) -> None:
                 run = subprocess.run(run_argv(sys.executable, SPEC, k, out), stdout=sink,
                                      stderr=subprocess.STDOUT, check=False,
                                      timeout=float(os.environ.get("DDEV_VCAN_RUN_TIMEOUT",
-                                                                  "1800")))
+                                                                  run_timeout_s(k))))
             run_wall_s = time.monotonic() - wall0
             _settle(log_path)
             time.sleep(1.5)  # canbusload closes its current one-second interval

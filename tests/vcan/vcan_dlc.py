@@ -120,6 +120,18 @@ def choose_time_scale(guest_workload_s: float) -> tuple[float, bool]:
     return min(k, K_MAX), k > K_MAX
 
 
+# The guest's session, ECU and plant imports took up to 201, 92 and 67 s in one guest
+# (docs/vcan.md, guest costs "after", host load 12): 900 s covers them 2.5 times over. The
+# scenario's 10 s x K get 50 % on top for late steps and the post-processing.
+DLC_SCENARIO_S = 10.0
+IMPORT_ALLOWANCE_S = 900.0
+
+
+def run_timeout_s(k: float) -> float:
+    """How long the guest lets the DLC session run at time scale `k` before killing it."""
+    return IMPORT_ALLOWANCE_S + 1.5 * k * DLC_SCENARIO_S
+
+
 HOST_WORKLOAD_ENV = "DDEV_VCAN_HOST_WORKLOAD_S"  # the host's workload_seconds(), for the record
 
 
