@@ -48,15 +48,16 @@ def dbc_bitrate(path: Path = DBC) -> int:
     return int(m[1])
 
 
-# The DLC in the guest takes K x 10 s plus the imports of three Python processes. On this
-# shared box (load 15-20 on 2 cores) the ECU took ~460 s to import in the guest and then
-# recorded 1.3-2.4 frames/s instead of ~35: it could not keep up at K = 40 (docs/vcan.md).
-# So it is off by default until measured on a quiet box: DDEV_VCAN_DLC=1 runs it; the
-# host's DLC checks skip and say so otherwise.
+# Off by default until it has been seen to pass here: on this shared box (host load 8-14 on 2
+# cores, 7 workers) the guest ran the calibration workload 60-116x slower than the host, so
+# the closed loop would need 120-250 guest CPU s per scenario second, more than K_MAX gives
+# (docs/vcan.md, "Measured runs"). DDEV_VCAN_DLC=1 runs it; the host's DLC tests skip and
+# say so otherwise. On a quiet machine the calibration picks K itself.
 DLC_ENV = "DDEV_VCAN_DLC"
 DLC_DEFAULT = "0"
-DISABLED_REASON = (f"closed-loop DLC on vcan0 not run: off by default until measured on a "
-                   f"quiet box ({DLC_ENV}=1 runs it in the microVM, K x 10 s plus imports)")
+DISABLED_REASON = (f"closed-loop DLC on vcan0 not run: off by default until seen to pass on "
+                   f"the CI machine ({DLC_ENV}=1 runs it in the microVM: K chosen by a guest "
+                   f"calibration, K x 10 s plus imports)")
 
 
 def enabled() -> bool:
