@@ -305,21 +305,25 @@ def test_canbusload_output_is_captured_and_consistent(vm: microvm.VmRun) -> None
 PERIOD_TOL = 0.05
 
 
-def _summary(vm: microvm.VmRun, name: str = dlc.RUN_DIR) -> dict[str, Any]:
+def _dlc_ran(vm: microvm.VmRun) -> None:
+    """Skip when the DLC is off; fail with the guest's reason when it was too slow to run."""
     if not dlc.enabled():
         pytest.skip(dlc.DISABLED_REASON)
-    path = vm.results_dir / name / "summary.json"
     cal = _calibration(vm.results_dir)
     if cal is not None and not cal["runs"]:
         pytest.fail(cal["not_run_reason"])
+
+
+def _summary(vm: microvm.VmRun, name: str = dlc.RUN_DIR) -> dict[str, Any]:
+    _dlc_ran(vm)
+    path = vm.results_dir / name / "summary.json"
     if not path.exists():
         _fail_with_console(vm, f"no {name}/summary.json ({_calibration_line(vm.results_dir)})")
     return read_summary(path)
 
 
 def _candump(vm: microvm.VmRun) -> list[Any]:
-    if not dlc.enabled():
-        pytest.skip(dlc.DISABLED_REASON)
+    _dlc_ran(vm)
     return dlc.read_candump_log(vm.results_dir / dlc.CANDUMP_LOG)
 
 

@@ -147,7 +147,7 @@ def calibrate(results_dir: Path) -> dict[str, Any]:
     chosen, clamped = choose_time_scale(guest_s)
     fixed = os.environ.get("DDEV_VCAN_TIME_SCALE")
     host = os.environ.get(HOST_WORKLOAD_ENV)
-    host_s = float(host) if host else None
+    host_s = round(float(host), 4) if host else None
     k = float(fixed) if fixed else chosen
     need = LOOP_COST_UNITS * guest_s
     record: dict[str, Any] = {
@@ -168,9 +168,10 @@ def calibrate(results_dir: Path) -> dict[str, Any]:
     # Not worth K x 10 s of CI time when even a fully busy vCPU could not keep up at the
     # chosen K: that guest fails at once, with these figures. A K fixed by hand always runs.
     record["runs"] = bool(fixed) or need <= k
+    host_txt = "not measured" if host_s is None else f"{host_s:.4f} s"
     record["not_run_reason"] = None if record["runs"] else (
         f"guest too slow for the DLC on vcan0: its calibration workload took {guest_s:.2f} s "
-        f"(host {host_s} s), so the closed loop needs {need:.0f} guest CPU s per scenario s, "
+        f"(host {host_txt}), so the closed loop needs {need:.0f} guest CPU s per scenario s, "
         f"more than the {k:g} wall s per scenario s of K_MAX = {K_MAX:g}")
     tmp = results_dir / (CALIBRATION + ".tmp")
     tmp.write_text(json.dumps(record, indent=2) + "\n")
