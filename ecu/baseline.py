@@ -151,7 +151,9 @@ class DriverDemandController:
             regen_cap = capacity
             if u.bms_valid and omega > p.min_power_speed_radps:
                 regen_cap = min(regen_cap, u.charge_power_limit_w / omega)
-            fade = _fade(abs(v), p.regen_fade_end_mps, p.regen_fade_start_mps)
+            # Signed speed: rolling backwards, a negative motor torque would drive the car
+            # backwards instead of regenerating (docs/control.md, standstill rule).
+            fade = _fade(v, p.regen_fade_end_mps, p.regen_fade_start_mps)
             regen_motor = min(wheel_brake / p.gear_ratio, regen_cap * fade)
             rest = wheel_brake - regen_motor * p.gear_ratio
             if u.brakes_valid:

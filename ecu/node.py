@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 import time
 from collections import deque
 from collections.abc import Callable
@@ -75,6 +76,7 @@ DEG = math.pi / 180.0
 _NAN4 = (math.nan, math.nan, math.nan, math.nan)
 _BRK_RELEASE, _BRK_BLENDED, _BRK_FRICTION_ONLY, _BRK_EMERGENCY = 0, 1, 2, 3
 _U16 = 65535
+_PAGE_SIZE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 
 
 @dataclass(frozen=True)
@@ -430,16 +432,41 @@ class EcuNode:
         times = self.command_send_times_ns()
         return [b - a for a, b in itertools.pairwise(times)]
 
+    def overrun_counts(self) -> tuple[int, int]:
+        """(1 ms, 10 ms) task overruns since start, from the runner's schedulers (0, 0
+        before a runner is attached)."""
+        if self.timing_source is None:
+            return 0, 0
+        return self.timing_source(FAST_TASK)[2], self.timing_source(SLOW_TASK)[2]
+
     def health_line(self, now_ns: int) -> str:
+        """The periodic soak health report of this process: mode, RX/TX counters, the
+        per-task overrun counts and this process's resident memory (VmRSS)."""
         mode = self.modes.state
         rxe = self.rx_error_values()
         excluded = ",".join(excluded_wheels(mode.excluded_mask)) or "none"
+        ov_fast, ov_slow = self.overrun_counts()
+        rss = process_rss_mb()
         return (f"t={now_ns / 1e9:.1f}s mode={mode.mode.name} reason={mode.reason.name} "
                 f"excluded={excluded} mode_changes={self.modes.transitions} "
                 f"rx={self.frames_rx} "
                 f"crc={rxe['RxCrcErrors']} seq={rxe['RxSeqErrors']} "
                 f"timeouts={rxe['RxTimeouts']} tx_err={self.tx_errors} "
-                f"outbox_drop={self.outbox_dropped}")
+                f"outbox_drop={self.outbox_dropped} "
+                f"overruns_1ms={ov_fast} overruns_10ms={ov_slow} "
+                f"rss_mb={'n/a' if rss is None else f'{rss:.1f}'}")
+
+
+def process_rss_mb() -> float | None:
+    """Resident set size of this process in MB (MiB, as tools/soak.py): /proc/self/statm,
+    resident pages × page size — one short read, cheap enough for a health line; None
+    where /proc is missing."""
+    try:
+        with open("/proc/self/statm", "rb") as f:
+            resident_pages = int(f.read().split()[1])
+    except (OSError, IndexError, ValueError):
+        return None
+    return resident_pages * _PAGE_SIZE / 1048576.0  # MiB, as tools/soak.py
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:

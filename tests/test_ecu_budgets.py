@@ -285,6 +285,14 @@ def test_fake_clock_overrun_detected_counted_reported_and_handled() -> None:
     with pytest.raises(ConfigError, match="no task named 'ecu_5ms'"):
         rig.sched.overruns("ecu_5ms")
     assert last["T10ms_ExecP99"] >= 45_000 * 0.99  # the 45 ms instance is in the window
+    # And in the ECU process's own soak health line, with its resident memory.
+    line = rig.node.health_line(rig.clock.now_ns())
+    assert (f"overruns_1ms={fast['overruns']} overruns_10ms={slow['overruns']} rss_mb="
+            in line)
+    rss = float(line.rsplit("rss_mb=", 1)[1])
+    with open("/proc/self/status") as f:  # independent reading: VmRSS in kB
+        vm_rss = next(int(x.split()[1]) for x in f if x.startswith("VmRSS:")) / 1024.0
+    assert rss == pytest.approx(vm_rss, rel=0.05)
     for bus in (rig.plant.bus, rig.monitor, rig.node.bus):
         bus.shutdown()
 

@@ -16,6 +16,7 @@ rest). With this car's front-heavy braking load it violates the R13 lock-sequenc
 from __future__ import annotations
 
 from ecu.allocation.longitudinal import (
+    NO_FAILED,
     LongitudinalSplit,
     regen_capacity,
     split_braking,
@@ -32,14 +33,15 @@ class FixedShareAllocator:
         self.veh, self.par = veh, par
         self.traction_share, self.brake_share = traction_share, brake_share
 
-    def allocate(self, fx_demand: float, speed: float, mu: float, dt: float
-                 ) -> LongitudinalSplit:
-        """Same signature as EetaAllocator.allocate (mu and dt are not needed here)."""
+    def allocate(self, fx_demand: float, speed: float, mu: float, dt: float,
+                 failed: tuple[bool, ...] = NO_FAILED) -> LongitudinalSplit:
+        """Same signature as EetaAllocator.allocate (mu and dt are not needed here); failed
+        motors as in ecu.allocation.longitudinal."""
         if fx_demand >= 0.0:
-            return LongitudinalSplit(traction_forces(fx_demand, self.traction_share),
+            return LongitudinalSplit(traction_forces(fx_demand, self.traction_share, failed),
                                      (0.0,) * 4, self.traction_share)
         cap = 2.0 * regen_capacity(self.veh, self.par, speed)
-        return split_braking(self.veh, self.brake_share, -fx_demand, cap, cap)
+        return split_braking(self.veh, self.brake_share, -fx_demand, cap, cap, failed)
 
 
 def cta_allocator(veh: VehicleCalib, par: EetaParams) -> FixedShareAllocator:

@@ -31,10 +31,12 @@ import numpy as np
 
 from dbc.errors import ConfigError
 from ecu.allocation.longitudinal import (
+    NO_FAILED,
     LongitudinalSplit,
     brake_share_band,
     braking_rate,
     regen_capacity,
+    regen_total,
     split_braking,
     traction_forces,
 )
@@ -156,16 +158,18 @@ class EetaAllocator:
                 self.table.lookup(torque * (1 + h), speed))
         return new if all(b == new for b in band) else self.target_share
 
-    def allocate(self, fx_demand: float, speed: float, mu: float, dt: float
-                 ) -> LongitudinalSplit:
-        """Drive (fx_demand > 0) or brake (< 0) force demand, N, at vehicle speed (m/s)."""
+    def allocate(self, fx_demand: float, speed: float, mu: float, dt: float,
+                 failed: tuple[bool, ...] = NO_FAILED) -> LongitudinalSplit:
+        """Drive (fx_demand > 0) or brake (< 0) force demand, N, at vehicle speed (m/s);
+        failed motors as in ecu.allocation.longitudinal (braking: beta maximises what the
+        working motors regenerate)."""
         veh = self.veh
         if fx_demand >= 0.0:
             self.target_share = self._traction_target(fx_demand * veh.wheel_radius, speed)
             step = self.par.split_rate_max * dt
             self.share = min(max(self.target_share, self.share - step), self.share + step)
-            return LongitudinalSplit(traction_forces(fx_demand, self.share), (0.0,) * 4,
-                                     self.share)
+            return LongitudinalSplit(traction_forces(fx_demand, self.share, failed),
+                                     (0.0,) * 4, self.share)
         brake = -fx_demand
         z = braking_rate(veh, brake)
         lo, hi = brake_share_band(veh, self.par, z, mu)
@@ -173,8 +177,6 @@ class EetaAllocator:
         candidates = sorted({lo, hi, min(max(cap / brake, lo), hi),
                              min(max(1.0 - cap / brake, lo), hi)})
 
-        def regen(beta: float) -> float:
-            return min(beta * brake, cap) + min((1.0 - beta) * brake, cap)
-
-        best = max(candidates, key=lambda b: (round(regen(b), 9), -b))
-        return split_braking(veh, best, brake, cap, cap)
+        best = max(candidates, key=lambda b: (round(regen_total(brake, b, cap, failed), 9),
+                                              -b))
+        return split_braking(veh, best, brake, cap, cap, failed)

@@ -11,12 +11,26 @@ beta = front share of the total braking force:
 
 Inside that z range the permitted band is [max(beta_I, rear bound), min(1, beta_ECE)];
 below it only the axle adhesion limits apply; above it the ideal share beta_I.
+
+Failed (excluded) motors, `failed[i]` True, get no motor force, and the split stays
+yaw-neutral (the degraded-mode rule of ecu/modes.py, docs/ecu.md):
+
+* traction: each side carries the share of the total it has with four motors (half);
+  on a side with one failed motor the other wheel of that side takes the side's whole
+  share (FL failed: RL = k T/2 + (1 - k) T/2 = T/2, FR and RR unchanged), so the total
+  drive force is kept up to that wheel's envelope (the chain clips there); a side with no
+  motor left gives no drive force at all (no yaw-neutral way; the mode machine is in
+  SAFE_STOP then);
+* braking: the axle forces beta F and (1 - beta) F are kept (so the R13 band and the yaw
+  neutrality are kept); the failed wheel's share, which its motor cannot regenerate, goes
+  to that wheel's friction brake (the brakes do not depend on the inverter).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ecu.allocation.problem import regen_share
 from ecu.control.params import EetaParams, G, VehicleCalib
 
 
@@ -65,16 +79,15 @@ def braking_rate(veh: VehicleCalib, brake_force: float) -> float:
     return brake_force / (veh.mass * G)
 
 
+NO_FAILED = (False, False, False, False)
+
+
 def regen_fade(par: EetaParams, speed: float) -> float:
-    """Share of the regenerative capability usable at this speed: 0 below the low fade speed,
-    1 above the high one, linear in between."""
-    lo, hi = par.regen_fade_speed_lo, par.regen_fade_speed_hi
-    v = abs(speed)
-    if v <= lo:
-        return 0.0
-    if v >= hi:
-        return 1.0
-    return (v - lo) / (hi - lo)
+    """Share of the regenerative capability usable at this signed vehicle speed (m/s): 0
+    below the low fade speed (so at standstill and rolling backwards, where a negative motor
+    torque would drive the car backwards: ecu.allocation.problem's standstill rule), 1 above
+    the high one, linear in between."""
+    return regen_share(speed, (par.regen_fade_speed_lo, par.regen_fade_speed_hi))
 
 
 def regen_capacity(veh: VehicleCalib, par: EetaParams, speed: float) -> float:
@@ -85,18 +98,42 @@ def regen_capacity(veh: VehicleCalib, par: EetaParams, speed: float) -> float:
 
 
 def split_braking(veh: VehicleCalib, beta: float, brake_force: float, cap_front: float,
-                  cap_rear: float) -> LongitudinalSplit:
-    """Axle forces beta F and (1 - beta) F: the motors take what they can (cap per axle, N),
-    the friction brakes the rest; left = right."""
+                  cap_rear: float, failed: tuple[bool, ...] = NO_FAILED) -> LongitudinalSplit:
+    """Axle forces beta F and (1 - beta) F, half per wheel: each working motor takes what it
+    can (cap per axle / 2, N), the friction brake of the wheel the rest (all of it on a
+    failed motor's wheel); left = right."""
     f_front, f_rear = beta * brake_force, (1.0 - beta) * brake_force
-    r_front, r_rear = min(f_front, cap_front), min(f_rear, cap_rear)
-    motor = (-r_front / 2, -r_front / 2, -r_rear / 2, -r_rear / 2)
-    friction = ((f_front - r_front) / 2, (f_front - r_front) / 2,
-                (f_rear - r_rear) / 2, (f_rear - r_rear) / 2)
-    return LongitudinalSplit(motor, friction, beta)
+    motor: list[float] = []
+    friction: list[float] = []
+    for i, (share, cap) in enumerate(((f_front, cap_front), (f_front, cap_front),
+                                      (f_rear, cap_rear), (f_rear, cap_rear))):
+        regen = 0.0 if failed[i] else min(share, cap) / 2
+        motor.append(-regen)
+        friction.append(share / 2 - regen)
+    return LongitudinalSplit(tuple(motor), tuple(friction), beta)
 
 
-def traction_forces(total: float, front_share: float) -> tuple[float, ...]:
-    """Wheel forces for a total drive force split k : (1 - k), left = right."""
+def regen_total(brake_force: float, beta: float, cap: float,
+                   failed: tuple[bool, ...] = NO_FAILED) -> float:
+    """Regenerative force of split_braking(beta, brake_force, cap, cap, failed), N."""
+    total = 0.0
+    for i, share in enumerate((beta, beta, 1.0 - beta, 1.0 - beta)):
+        if not failed[i]:
+            total += min(share * brake_force, cap) / 2
+    return total
+
+
+def traction_forces(total: float, front_share: float,
+                    failed: tuple[bool, ...] = NO_FAILED) -> tuple[float, ...]:
+    """Wheel forces for a total drive force split k : (1 - k), left = right; a failed
+    motor's force goes to the other wheel of its side (module docstring)."""
     f, r = front_share * total / 2, (1.0 - front_share) * total / 2
-    return (f, f, r, r)
+    out = [f, f, r, r]
+    for front, rear in ((0, 2), (1, 3)):  # left side, right side
+        if failed[front] and failed[rear]:
+            return (0.0, 0.0, 0.0, 0.0)
+        if failed[front]:
+            out[rear], out[front] = f + r, 0.0
+        elif failed[rear]:
+            out[front], out[rear] = f + r, 0.0
+    return (out[0], out[1], out[2], out[3])

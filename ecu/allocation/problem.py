@@ -10,6 +10,13 @@ Objective: tyre workload J = sum c_i (F_x,i^2 + F_y,i^2)/(mu_i F_z,i)^2 with the
 lateral forces held over one step, i.e. J = sum w_i u_i^2 + const, w_i = c_i/(mu_i F_z,i)^2.
 Bounds: |u_i| <= min(motor force limit at the wheel's speed, sqrt((mu F_z)^2 - F_y^2)); a
 failed motor is an actuator fixed at zero (bounds [0, 0]).
+
+Standstill rule (`regen_fade`, given by the control chain): the negative (braking) bound of a
+wheel is the motor's regenerative capability, which fades to zero between the fade speeds of
+that wheel's *signed* rolling speed R omega_i (forward positive). At standstill, and on a wheel
+rolling backwards, a negative motor force would not regenerate but drive the car backwards,
+against the only direction the driver can select (the rig has no reverse gear): there the
+lower bound is 0, so the allocator asks the friction brakes for the braking force instead.
 """
 
 from __future__ import annotations
@@ -63,11 +70,24 @@ def effectiveness(veh: VehicleCalib, steer_rad: float) -> tuple[Quad, Quad]:
     return b_fx, b_mz
 
 
+def regen_share(speed: float, fade: tuple[float, float]) -> float:
+    """Usable share of the regenerative capability at signed rolling speed `speed` (m/s):
+    0 at or below fade[0] (so also at standstill and rolling backwards), 1 at or above
+    fade[1], linear in between."""
+    lo, hi = fade
+    if speed <= lo:
+        return 0.0
+    if speed >= hi:
+        return 1.0
+    return (speed - lo) / (hi - lo)
+
+
 def wheel_force_limits(veh: VehicleCalib, par: AllocationParams, wheel_speeds: Quad,
-                       mu: Quad, fz: Quad, fy: Quad, failed: tuple[bool, ...] = (False,) * 4
-                       ) -> tuple[Quad, Quad]:
+                       mu: Quad, fz: Quad, fy: Quad, failed: tuple[bool, ...] = (False,) * 4,
+                       regen_fade: tuple[float, float] | None = None) -> tuple[Quad, Quad]:
     """Per-wheel (lower, upper) force bounds, N: motor envelope at the wheel speed (rad/s)
-    and the friction-ellipse room left by the estimated lateral force."""
+    and the friction-ellipse room left by the estimated lateral force; with `regen_fade`
+    (lo, hi in m/s) the lower bound also follows the standstill rule (module docstring)."""
     lower: list[float] = []
     upper: list[float] = []
     for i in range(4):
@@ -80,20 +100,23 @@ def wheel_force_limits(veh: VehicleCalib, par: AllocationParams, wheel_speeds: Q
         grip = mu[i] * max(fz[i], par.min_normal_force)
         room = grip * grip - fy[i] * fy[i]
         bound = min(f_motor, math.sqrt(room) if room > 0.0 else 0.0)
-        lower.append(-bound)
+        share = 1.0 if regen_fade is None else regen_share(
+            wheel_speeds[i] * veh.wheel_radius, regen_fade)
+        lower.append(-bound * share)
         upper.append(bound)
     return tuple(lower), tuple(upper)
 
 
 def build_problem(veh: VehicleCalib, par: AllocationParams, *, steer_rad: float,
                   wheel_speeds: Quad, mu: Quad, fz: Quad, fy: Quad, fx_demand: float,
-                  mz_demand: float, failed: tuple[bool, ...] = (False,) * 4
-                  ) -> AllocationProblem:
-    """Assemble the problem from estimates (wheel speeds rad/s, loads and forces N)."""
+                  mz_demand: float, failed: tuple[bool, ...] = (False,) * 4,
+                  regen_fade: tuple[float, float] | None = None) -> AllocationProblem:
+    """Assemble the problem from estimates (wheel speeds rad/s, loads and forces N);
+    `regen_fade` (m/s) applies the standstill rule to the braking bounds."""
     b_fx, b_mz = effectiveness(veh, steer_rad)
     weights = tuple(par.wheel_weight / (mu[i] * max(fz[i], par.min_normal_force)) ** 2
                     for i in range(4))
-    lower, upper = wheel_force_limits(veh, par, wheel_speeds, mu, fz, fy, failed)
+    lower, upper = wheel_force_limits(veh, par, wheel_speeds, mu, fz, fy, failed, regen_fade)
     return AllocationProblem(b_fx, b_mz, weights, lower, upper,
                              fx_demand, mz_demand)
 

@@ -72,12 +72,23 @@ def blend_forces(energy: tuple[float, ...], stability: tuple[float, ...], blend:
 
 def add_yaw_moment(forces: tuple[float, ...], mz: float, b_mz: tuple[float, ...],
                    lower: tuple[float, ...], upper: tuple[float, ...]) -> tuple[float, ...]:
-    """Energy-mode yaw moment: the same left/right difference dF on both axles
-    (right +dF, left -dF; the F_x sum is unchanged), dF = M_z / sum(s_i b_mz_i), then each
-    wheel clipped to its bounds (the part of M_z that does not fit is dropped: the
-    arbitration switches to stability allocation when that matters)."""
-    signs = (-1.0, 1.0, -1.0, 1.0)
-    lever = sum(s * b for s, b in zip(signs, b_mz, strict=True))
-    d = mz / lever if lever > 0.0 else 0.0
-    return tuple(min(max(f + s * d, lo), hi)
-                 for f, s, lo, hi in zip(forces, signs, lower, upper, strict=True))
+    """Energy-mode yaw moment as a left/right difference over the wheels that can move
+    (lower < upper; a failed motor has bounds [0, 0]): the left side's working wheels give
+    -D/n_left each, the right side's +D/n_right each (the F_x sum is unchanged),
+    D = M_z / (sum_right b_mz/n_right - sum_left b_mz/n_left) — with four wheels the same
+    dF = D/2 on every wheel —, then each wheel clipped to its bounds (the part of M_z that
+    does not fit is dropped: the arbitration switches to stability allocation when that
+    matters). A side without a working wheel: no yaw moment (no F_x-neutral way)."""
+    left = [i for i in (0, 2) if upper[i] > lower[i]]
+    right = [i for i in (1, 3) if upper[i] > lower[i]]
+    delta = [0.0, 0.0, 0.0, 0.0]
+    if left and right:
+        lever = (sum(b_mz[i] for i in right) / len(right)
+                 - sum(b_mz[i] for i in left) / len(left))
+        d = mz / lever if lever > 0.0 else 0.0
+        for i in left:
+            delta[i] = -d / len(left)
+        for i in right:
+            delta[i] = d / len(right)
+    return tuple(min(max(f + dd, lo), hi)
+                 for f, dd, lo, hi in zip(forces, delta, lower, upper, strict=True))

@@ -34,8 +34,11 @@ from ecu.control.reference import ReferenceModel, ReferenceOutput
 
 
 class LongitudinalAllocator(Protocol):
-    def allocate(self, fx_demand: float, speed: float, mu: float, dt: float
-                 ) -> LongitudinalSplit: ...
+    """Energy allocation (EETA, CTA, even); failed motors get no force and the split stays
+    yaw-neutral (ecu.allocation.longitudinal)."""
+
+    def allocate(self, fx_demand: float, speed: float, mu: float, dt: float,
+                 failed: tuple[bool, ...] = ...) -> LongitudinalSplit: ...
 
 
 class StabilityAllocator(Protocol):
@@ -98,6 +101,9 @@ class ControlChain:
         self.reference = ReferenceModel(veh, par.reference)
         self.dyc = YawMomentController(veh, par.dyc, mode, par.reference.min_speed)
         self.energy = energy
+        # Standstill rule (ecu.allocation.problem): no regenerative motor force below the
+        # energy allocators' regeneration fade speeds, per wheel, also for the stability path.
+        self._regen_fade = (par.eeta.regen_fade_speed_lo, par.eeta.regen_fade_speed_hi)
         self.arbiter = Arbiter(par.arbitration)
         self._forces: tuple[float, ...] = (0.0,) * 4
         self._last: ChainOutput | None = None
@@ -125,9 +131,10 @@ class ControlChain:
         problem = build_problem(veh, par.allocation, steer_rad=inp.steer_rad,
                                 wheel_speeds=inp.wheel_speeds, mu=inp.mu, fz=inp.fz,
                                 fy=inp.fy, fx_demand=inp.fx_demand, mz_demand=dyc.yaw_moment,
-                                failed=inp.failed)
-        # Energy path: longitudinal split, then the yaw moment as a left/right difference.
-        split = self.energy.allocate(inp.fx_demand, inp.vx, mu_mean, dt)
+                                failed=inp.failed, regen_fade=self._regen_fade)
+        # Energy path: longitudinal split, then the yaw moment as a left/right difference
+        # (both over the working motors only; the bounds carry the standstill rule).
+        split = self.energy.allocate(inp.fx_demand, inp.vx, mu_mean, dt, inp.failed)
         motor_e = add_yaw_moment(split.motor_forces, dyc.yaw_moment, problem.b_mz,
                                  problem.lower, problem.upper)
         friction_e = split.friction_forces
