@@ -39,11 +39,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import can
+import numpy as np
 
 from dbc.codec import Encoder, Receiver
 from dbc.network import Network, load
 from dbc.paramfile import Spec, load_params
-from dbc.runtime.stats import nearest_rank
 from ecu.budgets import FAST_TASK, SLOW_TASK
 from ecu.fastpath import NODE_PARAMS, FastCommand, FastPath, FastPathParams, Handshake, SlipInputs
 from ecu.modes import EcuMode, ModeMachine, ModeState, Warn, excluded_wheels
@@ -397,11 +397,11 @@ class EcuNode:
             if self.timing_source is not None:
                 ex, jit, overruns = self.timing_source(name)
             n = max(1, self.params.timing_window_ns // period)
-            ex = sorted(ex[-n:])
-            jit = sorted(jit[-n:])
-            out[f"{prefix}_ExecP50"] = _us16(nearest_rank(ex, 0.5) if ex else 0)
-            out[f"{prefix}_ExecP99"] = _us16(nearest_rank(ex, 0.99) if ex else 0)
-            out[f"{prefix}_JitterP99"] = _us16(nearest_rank(jit, 0.99) if jit else 0)
+            ex_p50, ex_p99 = window_percentiles(ex[-n:], (0.5, 0.99))
+            (jit_p99,) = window_percentiles(jit[-n:], (0.99,))
+            out[f"{prefix}_ExecP50"] = _us16(ex_p50)
+            out[f"{prefix}_ExecP99"] = _us16(ex_p99)
+            out[f"{prefix}_JitterP99"] = _us16(jit_p99)
             out[f"{prefix}_Overruns"] = min(overruns, _U16)
         return out
 
@@ -455,6 +455,19 @@ class EcuNode:
                 f"outbox_drop={self.outbox_dropped} "
                 f"overruns_1ms={ov_fast} overruns_10ms={ov_slow} "
                 f"rss_mb={'n/a' if rss is None else f'{rss:.1f}'}")
+
+
+def window_percentiles(samples: list[int], qs: tuple[float, ...]) -> tuple[int, ...]:
+    """Nearest-rank percentiles (dbc.runtime.stats.nearest_rank) of unsorted samples, 0 for
+    none, by selection instead of a sort: for the 1 ms task's 1000-sample window a Python
+    sort measured ~400 µs per list on the loaded box (×2 lists, every 100 ms in the 10 ms
+    task: the largest part of its p99), numpy's partition a small fraction of it."""
+    n = len(samples)
+    if n == 0:
+        return tuple(0 for _ in qs)
+    ranks = [max(1, math.ceil(q * n)) - 1 for q in qs]
+    part = np.partition(np.asarray(samples, dtype=np.int64), ranks)
+    return tuple(int(part[r]) for r in ranks)
 
 
 def process_rss_mb() -> float | None:

@@ -369,3 +369,18 @@ def test_stalled_10ms_task_policy_commands_continue_ramp_to_zero_then_resume() -
     assert ramp[-1] < full
     assert modes[-1][1] is EcuMode.NORMAL
     rig.close()
+
+
+def test_window_percentiles_equal_nearest_rank_of_the_sorted_window() -> None:
+    import random
+
+    from dbc.runtime.stats import nearest_rank
+    from ecu.node import window_percentiles
+
+    rng = random.Random(11)
+    for n in (1, 2, 99, 100, 101, 1000):
+        xs = [rng.randint(0, 10**6) for _ in range(n)]
+        ref = sorted(xs)
+        assert window_percentiles(xs, (0.5, 0.99)) == (nearest_rank(ref, 0.5),
+                                                        nearest_rank(ref, 0.99))
+    assert window_percentiles([], (0.5, 0.99)) == (0, 0)
