@@ -47,10 +47,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
+from ecu_overrun import plant_process  # noqa: E402
+
 from dbc.buses import open_bus  # noqa: E402
 from dbc.runtime.clock import WallClock  # noqa: E402
 from dbc.runtime.realtime import IdleGcCollector, realtime_session  # noqa: E402
-from dbc.runtime.scheduler import CyclicScheduler, Task  # noqa: E402
 from dbc.runtime.stats import nearest_rank  # noqa: E402
 from ecu.budgets import FAST_TASK, SLOW_TASK  # noqa: E402
 from ecu.controller import build_controller  # noqa: E402
@@ -59,22 +60,6 @@ from ecu.tasks import RealtimeRunner  # noqa: E402
 
 MS = 1_000_000
 RUSAGE_THREAD = getattr(resource, "RUSAGE_THREAD", 1)
-
-
-def plant_process(channel: str, seconds: float, ready: mp.Event) -> None:  # type: ignore[type-arg]
-    from test_ecu_node import PlantDouble
-
-    bus = open_bus(f"embedded:{channel}")
-    plant = PlantDouble(bus)
-    plant.log = False
-    plant.accel_pedal = 30.0
-    plant.steer_deg = 30.0  # some lateral excitation for the estimator and the DYC
-    clock = WallClock()
-    sched = CyclicScheduler([Task("plant_1ms", MS, plant.step)])
-    ready.set()
-    with realtime_session():
-        sched.run(clock, clock.now_ns() + int(seconds * 1e9))
-    bus.shutdown()
 
 
 class Recorder:
@@ -205,7 +190,8 @@ def main() -> None:
     channel = f"anat{os.getpid()}"
     bus = open_bus(f"embedded:{channel}")
     ready = mp.Event()
-    plant = mp.Process(target=plant_process, args=(channel, args.seconds + 2.0, ready),
+    # 30 degrees at the steering wheel: some lateral excitation for the estimator and DYC.
+    plant = mp.Process(target=plant_process, args=(channel, args.seconds + 2.0, ready, 30.0),
                        daemon=True)
     plant.start()
     ready.wait(30)

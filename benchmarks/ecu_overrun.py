@@ -42,13 +42,16 @@ from ecu.tasks import RealtimeRunner, node_tasks  # noqa: E402
 MS = 1_000_000
 
 
-def plant_process(channel: str, seconds: float, ready: mp.Event) -> None:  # type: ignore[type-arg]
+def plant_process(channel: str, seconds: float, ready: mp.Event,  # type: ignore[type-arg]
+                  steer_deg: float = 0.0) -> None:
+    """The plant double at 30 % pedal and a fixed steering-wheel angle, 1 ms, real time."""
     from test_ecu_node import PlantDouble
 
     bus = open_bus(f"embedded:{channel}")
     plant = PlantDouble(bus)
     plant.log = False
     plant.accel_pedal = 30.0
+    plant.steer_deg = steer_deg
     clock = WallClock()
     sched = CyclicScheduler([Task("plant_1ms", MS, plant.step)])
     ready.set()
