@@ -166,12 +166,26 @@ def test_ecu_killed_inverters_safe_then_restart_resumes_within_rate_limit() -> N
     first = cmds[0][1]
     assert all(first[f"TrqReq_{w}"] == 0.0 for w in WHEELS)
     assert all(first[f"Enable_{w}"] == 0 for w in WHEELS)  # handshake starts disabled
-    worst = 0.0
+    worst = 0.0  # largest rise: away from zero or through it
+    cut = (0.0, "")  # largest cut toward zero, and what came with it
     for (_, a), (_, b) in itertools.pairwise(cmds):
         for w in WHEELS:
-            worst = max(worst, abs(b[f"TrqReq_{w}"] - a[f"TrqReq_{w}"]))
-    # The fast path's dt is capped at 2 periods, so one command moves at most rate x 2 ms.
-    print(f"largest command step after restart {worst:.3f} N*m "
-          f"(limit {rate * 2e-3 + TORQUE_LSB:.3f})")
+            ta, tb = a[f"TrqReq_{w}"], b[f"TrqReq_{w}"]
+            step = abs(tb - ta)
+            if tb == 0.0 or (ta * tb > 0.0 and abs(tb) < abs(ta)):
+                if step > cut[0]:
+                    why = (f"{w} enable {a[f'Enable_{w}']}->{b[f'Enable_{w}']}, mode "
+                           f"{a['ECU_Mode']}->{b['ECU_Mode']}")
+                    cut = (step, why)
+            else:
+                worst = max(worst, step)
+    # The fast path's dt is capped at 2 periods, so one command moves at most rate x 2 ms
+    # *up*. Cuts toward zero are immediate by design (ecu/fastpath.py rule 4: an excluded
+    # or not-running inverter is held at 0, the slip limiter cuts at once): reducing torque
+    # is the safe direction. A 21.57 N*m "step" seen once under load was not separated into
+    # the two; the new process starts with no 10 ms output and zero commands, so it has no
+    # stale state to hand over — a rise above the rate limit would be the resync defect.
+    print(f"largest command rise after restart {worst:.3f} N*m "
+          f"(limit {rate * 2e-3 + TORQUE_LSB:.3f}); largest cut {cut[0]:.3f} N*m ({cut[1]})")
     assert worst <= rate * 2e-3 + TORQUE_LSB
     assert max(abs(v["TrqReq_FL"]) for _, v in cmds) > 1.0  # control did resume
