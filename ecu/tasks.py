@@ -97,10 +97,16 @@ def _lower_priority_of_this_thread() -> str:
         return f"unchanged ({exc})"
 
 
+def _ring_for(node: EcuNode, period_ns: int) -> int:
+    """Smallest power of two >= the timing window's instances of a task (at least 128)."""
+    need = max(1, node.params.timing_window_ns // period_ns)
+    return max(128, 1 << (need - 1).bit_length())
+
+
 class RealtimeRunner:
     """Runs `node` on `clock` with the 10 ms task in its own thread (module docstring)."""
 
-    def __init__(self, node: EcuNode, clock: Clock, ring_size: int = 4096,
+    def __init__(self, node: EcuNode, clock: Clock, ring_size: int | None = None,
                  slow_clock: Clock | None = None,
                  idle_hook: Callable[[int], None] | None = None) -> None:
         fast, slow = node_tasks(node)
@@ -111,8 +117,14 @@ class RealtimeRunner:
             slow_clock = WallClock(clock.time_scale, clock.spin_ns, clock.epoch_ns)
         self.slow_clock = slow_clock if slow_clock is not None else clock
         self.idle_hook = idle_hook
-        self.fast_sched = CyclicScheduler([fast], OverrunPolicy.SKIP, ring_size=ring_size)
-        self.slow_sched = CyclicScheduler([slow], OverrunPolicy.SKIP, ring_size=ring_size)
+        # Rings just big enough for ECU_TaskTiming's window (1000 resp. 100 instances): every
+        # 100 ms the 10 ms task copies each task's two rings to take the percentiles, and
+        # 4 x 4096 samples measured ~0.74 ms of copying at load 14 (1024 + 128: ~0.09 ms).
+        # The run summary's lifetime percentiles come from histograms, not from the rings.
+        fast_ring = ring_size or _ring_for(node, BUDGETS[FAST_TASK].period_ns)
+        slow_ring = ring_size or _ring_for(node, BUDGETS[SLOW_TASK].period_ns)
+        self.fast_sched = CyclicScheduler([fast], OverrunPolicy.SKIP, ring_size=fast_ring)
+        self.slow_sched = CyclicScheduler([slow], OverrunPolicy.SKIP, ring_size=slow_ring)
         node.timing_source = _timing_source({FAST_TASK: self.fast_sched,
                                              SLOW_TASK: self.slow_sched})
         self.stop_event = threading.Event()

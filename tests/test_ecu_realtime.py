@@ -13,7 +13,7 @@ from dbc.runtime.clock import WallClock
 from dbc.runtime.realtime import IdleGcCollector, realtime_session
 from dbc.runtime.stats import nearest_rank
 from ecu.baseline import BaselineParams, DriverDemandController
-from ecu.budgets import SLOW_TASK
+from ecu.budgets import FAST_TASK, SLOW_TASK
 from ecu.node import EcuNode
 from ecu.tasks import RealtimeRunner
 
@@ -34,6 +34,12 @@ def test_30ms_overrun_of_10ms_task_does_not_delay_1ms_commands() -> None:
     finally:
         bus.shutdown()
     stats = runner.stats()
+    # The rings hold ECU_TaskTiming's window (1000 / 100 instances) and no more than the next
+    # power of two, so the 10 ms task's periodic copy of them stays small (ecu/tasks.py).
+    for sched, name, ring in ((runner.fast_sched, FAST_TASK, 1024),
+                              (runner.slow_sched, SLOW_TASK, 128)):
+        ex, jit = sched.recent_samples(name)
+        assert len(ex) == len(jit) == min(int(stats[name]["cycles"]), ring)  # type: ignore[call-overload]
     # The overruns happened and were counted (3 per injection under SKIP)...
     assert stats[SLOW_TASK]["overruns"] >= 30
     assert stats[SLOW_TASK]["exec_max_us"] >= 30_000  # type: ignore[operator]
