@@ -285,6 +285,14 @@ def test_fake_clock_overrun_detected_counted_reported_and_handled() -> None:
     with pytest.raises(ConfigError, match="no task named 'ecu_5ms'"):
         rig.sched.overruns("ecu_5ms")
     assert last["T10ms_ExecP99"] >= 45_000 * 0.99  # the 45 ms instance is in the window
+    # And in the ECU process's own soak health line, with its resident memory.
+    line = rig.node.health_line(rig.clock.now_ns())
+    assert (f"overruns_1ms={fast['overruns']} overruns_10ms={slow['overruns']} rss_mb="
+            in line)
+    rss = float(line.rsplit("rss_mb=", 1)[1])
+    with open("/proc/self/status") as f:  # independent reading: VmRSS in kB
+        vm_rss = next(int(x.split()[1]) for x in f if x.startswith("VmRSS:")) / 1024.0
+    assert rss == pytest.approx(vm_rss, rel=0.05)
     for bus in (rig.plant.bus, rig.monitor, rig.node.bus):
         bus.shutdown()
 
@@ -361,3 +369,18 @@ def test_stalled_10ms_task_policy_commands_continue_ramp_to_zero_then_resume() -
     assert ramp[-1] < full
     assert modes[-1][1] is EcuMode.NORMAL
     rig.close()
+
+
+def test_window_percentiles_equal_nearest_rank_of_the_sorted_window() -> None:
+    import random
+
+    from dbc.runtime.stats import nearest_rank
+    from ecu.node import window_percentiles
+
+    rng = random.Random(11)
+    for n in (1, 2, 99, 100, 101, 1000):
+        xs = [rng.randint(0, 10**6) for _ in range(n)]
+        ref = sorted(xs)
+        assert window_percentiles(xs, (0.5, 0.99)) == (nearest_rank(ref, 0.5),
+                                                        nearest_rank(ref, 0.99))
+    assert window_percentiles([], (0.5, 0.99)) == (0, 0)
