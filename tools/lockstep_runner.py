@@ -19,6 +19,7 @@ from ecu.tasks import lockstep_scheduler
 from plant.faults import FaultSpec
 from plant.runner_lockstep import LockstepPlant
 from plant.scenario import Scenario
+from tools.record_worker import RecordWorker
 from tools.rundir import RunWriter
 
 PROGRESS_STEP_S = 1.0
@@ -35,16 +36,31 @@ class LockstepResult:
     interrupted: bool
     # task -> [(release t_s, exec_us, jitter_us)] of the last instances the schedulers keep
     samples: dict[str, list[tuple[float, float, float]]]
+    cpu_s: float = 0.0           # CPU time of this process in the loop (process_time)
+    recorder_cpu_s: float = 0.0  # CPU time of the record worker (truth.csv, bus.log)
 
 
 def run_lockstep_session(scenario: Scenario, controller: object, run: RunWriter,
                          duration_s: float, faults: Sequence[FaultSpec] = (),
                          progress: Callable[[float, float], None] | None = None
                          ) -> LockstepResult:
-    """Run `scenario` for `duration_s` of virtual time, frames to run.bus, truth to
-    run.truth (the caller writes ecu.csv from the recorded frames and finishes the run)."""
-    session = LockstepPlant(scenario, faults=faults, truth_sink=run.truth.write_row)
-    session.network.add_listener(run.bus.write)
+    """Run `scenario` for `duration_s` of virtual time, frames to bus.log, truth to
+    truth.csv of `run` (the caller writes ecu.csv from the recorded frames and finishes the
+    run). Both files are formatted by a `RecordWorker` child process, complete on return."""
+    recorder = RecordWorker(run)
+    try:
+        result = _run(scenario, controller, recorder, duration_s, faults, progress)
+    finally:
+        recorder.close()  # idempotent; after a failure the files hold what was recorded
+    result.recorder_cpu_s = recorder.cpu_s
+    return result
+
+
+def _run(scenario: Scenario, controller: object, recorder: RecordWorker, duration_s: float,
+         faults: Sequence[FaultSpec], progress: Callable[[float, float], None] | None
+         ) -> LockstepResult:
+    session = LockstepPlant(scenario, faults=faults, truth_sink=recorder.truth_row)
+    session.network.add_listener(recorder.frame)
     node = EcuNode(session.connect("ecu"), controller, 0)  # type: ignore[arg-type]
     ecu_sched = lockstep_scheduler(node)
     measured = node.timing_source
@@ -54,6 +70,7 @@ def run_lockstep_session(scenario: Scenario, controller: object, run: RunWriter,
     # cost goes to summary.json only, so bus.log stays byte-identical run to run.
     node.timing_source = lambda name: ([], [], measured(name)[2])
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     interrupted = False
     done = 0.0
     try:
@@ -69,6 +86,11 @@ def run_lockstep_session(scenario: Scenario, controller: object, run: RunWriter,
         interrupted = True
     finally:
         session.close()
+        # Wall time includes waiting for the recorder to write its last rows: the files
+        # are complete when the loop counts as done.
+        recorder.close()
+    wall_s = time.perf_counter() - wall0
+    cpu_s = time.process_time() - cpu0
     timing = dict(session.scheduler.stats())
     timing.update(ecu_sched.stats())
     samples: dict[str, list[tuple[float, float, float]]] = {}
@@ -84,7 +106,7 @@ def run_lockstep_session(scenario: Scenario, controller: object, run: RunWriter,
             samples[name] = [((first + i) * period_s, e / 1e3, j / 1e3)
                              for i, (e, j) in enumerate(zip(ex, jit, strict=True))]
     return LockstepResult(
-        simulated_s=session.network.now_ns / 1e9, wall_s=time.perf_counter() - wall0,
+        simulated_s=session.network.now_ns / 1e9, wall_s=wall_s, cpu_s=cpu_s,
         timing=timing, bus=session.network.stats(), plant=session.runner.stats(),
         ecu={"mode": node.modes.state.mode.name, "rx_errors": node.rx_error_values(),
              "frames_rx": node.frames_rx, "tx_errors": node.tx_errors},

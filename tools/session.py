@@ -443,6 +443,9 @@ def run_lockstep_mode(prep: Prepared, run: RunWriter, say: Callable[[str], None]
         "status": "interrupted" if r.interrupted else "completed", "failure": None,
         "t0_s": 0.0, "wall_s": round(r.wall_s, 3), "simulated_s": r.simulated_s,
         "real_time_factor": round(r.simulated_s / max(r.wall_s, 1e-9), 4),
+        # CPU of the loop's process and of the record worker child (tools.record_worker):
+        # on a shared box wall time alone says little.
+        "cpu_s": round(r.cpu_s, 3), "recorder_cpu_s": round(r.recorder_cpu_s, 3),
         "timing": {n: v for n, v in timing.items() if v is not None},
         "timing_note": "lockstep: exec_* is each task's CPU cost (perf_counter) per "
                        "instance; jitter is 0 by construction in virtual time",
