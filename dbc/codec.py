@@ -66,7 +66,8 @@ class _Sig:
 class _Layout:
     """Compiled bit layout of one message (the application signals only)."""
 
-    __slots__ = ("_pack_fast", "_unpack_fast", "fast", "info", "length", "names", "sigs")
+    __slots__ = ("_last", "_pack_fast", "_unpack_fast", "fast", "info", "length", "names",
+                 "sigs")
 
     def __init__(self, info: MessageInfo) -> None:
         self.info = info
@@ -92,6 +93,10 @@ class _Layout:
         # all of them would cost start-up time for nothing).
         self._pack_fast: Callable[[Mapping[str, Value]], int | None] | None = None
         self._unpack_fast: Callable[[bytes | bytearray], dict[str, float]] | None = None
+        # (payload, values) of the last immutable payload unpacked: one delivered frame on a
+        # simulated bus is decoded by several receivers in a row (the four inverters), and
+        # its `bytes` cannot change. Each caller gets its own copy of the values.
+        self._last: tuple[object, dict[str, float]] = (None, {})
 
     def _build(self) -> tuple[Callable[[Mapping[str, Value]], int | None],
                               Callable[[bytes | bytearray], dict[str, float]]]:
@@ -173,11 +178,16 @@ class _Layout:
 
     # -- decoding -----------------------------------------------------------------------
     def unpack(self, data: bytes | bytearray) -> dict[str, float]:
+        last = self._last  # one tuple, read and replaced whole (thread-safe)
+        if data is last[0]:
+            return dict(last[1])
         fast = self._unpack_fast
-        if fast is not None:
-            return fast(data)
-        if self.fast:
-            return self._build()[1](data)
+        if fast is not None or self.fast:
+            values = (fast if fast is not None else self._build()[1])(data)
+            if type(data) is bytes:
+                self._last = (data, values)
+                return dict(values)
+            return values
         decoded = self.info.ct.decode(bytes(data), decode_choices=False, scaling=True,
                                       allow_truncated=False, allow_excess=False)
         assert isinstance(decoded, dict)

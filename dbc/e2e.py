@@ -123,6 +123,25 @@ def compute_crc(cfg: E2EConfig, data: bytes | bytearray) -> int:
     return crc
 
 
+# (data, cfg, CRC) of the last immutable payload checked. On a simulated bus one delivered
+# frame (its data `bytes`, shared by every receiver) is often checked by several nodes in a
+# row: the plant's four inverters each check ECU_TorqueCmd. Their RX states stay separate;
+# only the CRC, a pure function of (cfg, bytes), is computed once. One tuple, read and
+# replaced whole, so a second thread can only miss, never see a mixed entry.
+_last_crc: tuple[object, object, int] = (None, None, 0)
+
+
+def _received_crc(cfg: E2EConfig, data: bytes | bytearray) -> int:
+    global _last_crc
+    last = _last_crc
+    if data is last[0] and cfg is last[1]:
+        return last[2]
+    crc = compute_crc(cfg, data)
+    if type(data) is bytes:  # a bytearray could change under the same identity
+        _last_crc = (data, cfg, crc)
+    return crc
+
+
 def protect(cfg: E2EConfig, data: bytearray, counter: int) -> None:
     """Write `counter` (and the DataID nibble in NIBBLE mode), then the CRC, into `data`."""
     if not 0 <= counter < COUNTER_MODULO:
@@ -238,7 +257,7 @@ class RxState:
 
     def _check(self, data: bytes | bytearray) -> E2EStatus:
         cfg = self.cfg
-        if len(data) != cfg.length or data[0] != compute_crc(cfg, data):
+        if len(data) != cfg.length or data[0] != _received_crc(cfg, data):
             return E2EStatus.CRC_ERROR
         if cfg.mode == "NIBBLE" and (data[1] >> 4) != ((cfg.data_id >> 8) & 0x0F):
             return E2EStatus.CRC_ERROR
