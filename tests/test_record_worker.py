@@ -5,7 +5,9 @@ child that fails is reported."""
 from __future__ import annotations
 
 import math
+import os
 import random
+import signal
 from pathlib import Path
 
 import can
@@ -102,8 +104,7 @@ def test_bad_value_raises_at_the_row(tmp_path: Path, bad: object, text: str) -> 
 def test_failed_child_is_reported(tmp_path: Path) -> None:
     run = _writer(tmp_path / "r")
     rec = RecordWorker(run)
-    rec._proc.kill()
-    rec._proc.wait()
+    os.kill(rec._pid, signal.SIGKILL)
     rec.truth_row([0.0] * len(TRUTH_COLUMNS))
     with pytest.raises(RunDirError, match="recording process"):
         rec.close()

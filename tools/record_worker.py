@@ -1,4 +1,4 @@
-"""truth.csv and bus.log of a lockstep session, formatted in a second process.
+"""truth.csv and bus.log of a lockstep session, formatted in a forked child process.
 
 Formatting is the costliest part of recording: a truth row is 54 shortest-repr floats
 (~90 µs per simulated ms on the shared 2-CPU box, about a sixth of the closed loop) and every
@@ -16,8 +16,9 @@ raised at the row) and keeps the row tuple and the frame's fields; every `BATCH_
 the batch goes to the child as one pickle (types kept, so an int or a numpy scalar
 prints as it would in process). The child writes with the same `CsvWriter` and `BusLogWriter` as the
 in-process path, so the files are byte-identical to it (tests/test_record_worker.py).
-The child ignores Ctrl-C (the parent's KeyboardInterrupt handling decides) and ends on
-end of input, so an interrupted run still gets every row recorded so far.
+The child is forked (it starts in milliseconds with every module loaded), ignores Ctrl-C
+(the parent's KeyboardInterrupt handling decides) and ends at the end of its input, so an
+interrupted run still gets every row recorded so far. POSIX only, like the rig.
 """
 
 from __future__ import annotations
@@ -25,11 +26,11 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import math
+import os
 import pickle
 import resource
 import signal
 import struct
-import subprocess
 import sys
 import tempfile
 from collections.abc import Sequence
@@ -43,8 +44,7 @@ from tools.rundir import BUS_LOG, TRUTH_CSV, BusLogWriter, CsvWriter, RunDirErro
 #: Truth rows (simulated ms) per batch sent to the child: few syscalls, bounded memory.
 BATCH_ROWS = 100
 _HEAD = struct.Struct("<I")  # payload length
-_PIPE_BYTES = 1 << 20  # the child's start-up (imports) must not block the loop
-_ROOT = Path(__file__).resolve().parents[1]
+_PIPE_BYTES = 1 << 20  # ~1.3 simulated s of rows and frames: a busy child never stalls the loop
 
 Frame = tuple[float, int, bool, bool, bool, bool, bool, bool, int, bytes]
 
@@ -68,13 +68,22 @@ class RecordWorker:
         self._frames: list[Frame] = []
         self._ncols = len(self.columns)
         self._err: IO[bytes] = tempfile.TemporaryFile()  # noqa: SIM115 (closed in close())
-        self._proc = subprocess.Popen(
-            [sys.executable, "-m", "tools.record_worker", str(self.path), self.iface],
-            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=self._err, cwd=_ROOT)
-        assert self._proc.stdin is not None
-        self._pipe: IO[bytes] = self._proc.stdin
+        # fork, not a fresh interpreter: the child has every module already (a new python
+        # spends ~1 s CPU importing tools.rundir's dependencies, longer than a short
+        # session), and it starts in milliseconds. It runs only `serve` and leaves by
+        # os._exit, so it never runs the parent's atexit handlers or flushes its buffers.
+        read_fd, write_fd = os.pipe()
         with contextlib.suppress(OSError):  # a smaller pipe only costs start-up time
-            fcntl.fcntl(self._pipe.fileno(), fcntl.F_SETPIPE_SZ, _PIPE_BYTES)
+            fcntl.fcntl(write_fd, fcntl.F_SETPIPE_SZ, _PIPE_BYTES)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:  # pragma: no cover (the child; its result is checked by the parent)
+            os.close(write_fd)
+            _child(read_fd, self.path, self.iface, self.columns, self._err)
+        os.close(read_fd)
+        self._pid = pid
+        self._pipe: IO[bytes] = os.fdopen(write_fd, "wb")
         self.closed = False
         self.cpu_s = 0.0  # the child's user + system CPU, known after close()
 
@@ -141,7 +150,8 @@ class RecordWorker:
             with contextlib.suppress(OSError):
                 self._pipe.close()
             before = resource.getrusage(resource.RUSAGE_CHILDREN)
-            code = self._proc.wait()
+            _, status = os.waitpid(self._pid, 0)
+            code = os.waitstatus_to_exitcode(status)
             after = resource.getrusage(resource.RUSAGE_CHILDREN)
             # Children reaped meanwhile by others would be counted too; in a session this
             # is the only child the loop's process waits for while it runs.
@@ -170,11 +180,9 @@ def _read_exact(f: IO[bytes], n: int) -> bytes | None:
     return buf
 
 
-def serve(path: Path, iface: str, stream: IO[bytes]) -> None:
+def serve(path: Path, iface: str, columns: Sequence[str], stream: IO[bytes]) -> None:
     """The child: write every batch from `stream` until its end."""
-    from plant.vehicle import TRUTH_COLUMNS
-
-    truth = CsvWriter(path / TRUTH_CSV, TRUTH_COLUMNS)
+    truth = CsvWriter(path / TRUTH_CSV, columns)
     bus = BusLogWriter(path / BUS_LOG, iface)
     try:
         while (head := _read_exact(stream, _HEAD.size)) is not None:
@@ -193,22 +201,20 @@ def serve(path: Path, iface: str, stream: IO[bytes]) -> None:
         bus.close()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = list(sys.argv[1:] if argv is None else argv)
-    if len(args) != 2:
-        print("usage: python -m tools.record_worker RUN_DIR IFACE", file=sys.stderr)
-        return 2
-    # Ctrl-C reaches the whole process group; the parent decides, and closing our input
-    # is how it says "done" - so an interrupted run keeps what was recorded.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+def _child(read_fd: int, path: Path, iface: str, columns: Sequence[str],
+           err: IO[bytes]) -> None:
+    """Body of the forked child: serve the pipe, report a failure in `err`, exit."""
+    code = 1
     try:
-        serve(Path(args[0]), args[1], sys.stdin.buffer)
-    except (RunDirError, OSError, ValueError, TypeError, EOFError,
-            pickle.UnpicklingError) as exc:
-        print(f"record worker: {exc}", file=sys.stderr)
-        return 1
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+        # Ctrl-C reaches the whole process group; the parent decides, and closing the
+        # pipe is how it says "done" - so an interrupted run keeps what was recorded.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        with os.fdopen(read_fd, "rb") as stream:
+            serve(path, iface, columns, stream)
+        code = 0
+    except BaseException as exc:  # reported to the parent, which raises
+        with contextlib.suppress(BaseException):
+            err.write(f"record worker: {type(exc).__name__}: {exc}\n".encode())
+            err.flush()
+    finally:
+        os._exit(code)
