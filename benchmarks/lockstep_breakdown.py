@@ -5,15 +5,22 @@
 Runs `ddev-hil run dlc --bus lockstep` in this process (tools.session.run, no report) with
 the plant's and the ECU's pieces wrapped in `perf_counter_ns` timers and prints, per piece,
 the mean CPU-side wall time per simulated ms (self time: a wrapped piece nested in another
-is subtracted from its parent). The timers cost about 0.2 µs per wrapped call (measured by
-the script: 'timer overhead' line), which is included in the parents' figures; the total
-is compared with the unwrapped loop. Median over `--repeat` runs. Shared box: say so.
+is subtracted from its parent). The timers cost about 1 µs per wrapped call on the shared
+box (measured by the script: 'timer overhead' line), which is subtracted from the parents'
+figures; the total is compared with the unwrapped loop, whose wall and CPU time (this
+process plus the record worker) are printed too. Median over `--repeat` runs. Shared box: say so.
+Only the loop's process is timed: since tools.record_worker, truth.csv and bus.log are
+formatted in a child process (its CPU is in summary.json `recorder_cpu_s`).
+
+To time an older tree: `PYTHONPATH=DIR python benchmarks/lockstep_breakdown.py` (DIR a
+copy of that tree; the script's own imports then come from DIR).
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import resource
 import shutil
 import statistics
 import tempfile
@@ -112,6 +119,15 @@ def patch(timers: Timers) -> list[tuple[Any, str, Any]]:
         (ecu.node.EcuNode, "fast_step", "ECU 1 ms task"),
         (ecu.node.EcuNode, "slow_step", "ECU 10 ms task"),
     ]
+    try:  # absent in trees before the record worker (for before/after comparisons)
+        import tools.record_worker
+    except ImportError:
+        pass
+    else:
+        worker = tools.record_worker.RecordWorker
+        targets += [(worker, "truth_row", "recording: hand-off to the record worker"),
+                    (worker, "frame", "recording: hand-off to the record worker"),
+                    (worker, "close", "recording: waiting for the record worker")]
     undo: list[tuple[Any, str, Any]] = []
     session = tools.lockstep_runner.run_lockstep_session
 
@@ -137,25 +153,43 @@ def unpatch(undo: list[tuple[Any, str, Any]]) -> None:
         setattr(owner, attr, orig)
 
 
+def _cpu_s() -> float:
+    """CPU of this process and its reaped children (the record worker)."""
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def one_run(duration: float, dyc: str, allocation: str, timed: bool
             ) -> tuple[float, float, Timers | None]:
-    """(loop wall s, process CPU s of the whole call, timers) of one session."""
+    """(loop wall s, loop CPU s incl. the record worker, timers) of one session."""
+    import tools.lockstep_runner
     from tools.session import RunOptions, run
 
     timers = Timers(timer_overhead_ns()) if timed else None
     undo = patch(timers) if timers is not None else []
+    session = tools.lockstep_runner.run_lockstep_session
+    loop_cpu = [0.0]
+
+    def cpu_of_loop(*a: Any, **k: Any) -> Any:
+        c0 = _cpu_s()
+        try:
+            return session(*a, **k)
+        finally:
+            loop_cpu[0] = _cpu_s() - c0
+
+    tools.lockstep_runner.run_lockstep_session = cpu_of_loop
+    undo.append((tools.lockstep_runner, "run_lockstep_session", session))
     try:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "run"
             opts = RunOptions(scenario="dlc", bus="lockstep", duration_s=duration, dyc=dyc,
                               allocation=allocation, out=out, report=False)
-            cpu0 = time.process_time()
             _, summary = run(opts, say=lambda s: None)
-            cpu = time.process_time() - cpu0
             shutil.rmtree(out, ignore_errors=True)
     finally:
         unpatch(undo)
-    return float(summary["wall_s"]), cpu, timers
+    return float(summary["wall_s"]), loop_cpu[0], timers
 
 
 def timer_overhead_ns() -> float:
@@ -188,12 +222,14 @@ def main() -> None:
     print(f"timer overhead: {timer_overhead_ns():.0f} ns per wrapped call")
     per: dict[str, list[float]] = {}
     plain_walls: list[float] = []
+    plain_cpus: list[float] = []
     calls: dict[str, int] = {}
     timed_walls: list[float] = []
     ms = args.duration * 1000.0
     for _ in range(args.repeat):
-        wall, _cpu, _ = one_run(args.duration, args.dyc, args.allocation, timed=False)
+        wall, cpu, _ = one_run(args.duration, args.dyc, args.allocation, timed=False)
         plain_walls.append(wall)
+        plain_cpus.append(cpu)
         wall_t, _cpu_t, timers = one_run(args.duration, args.dyc, args.allocation, timed=True)
         timed_walls.append(wall_t)
         assert timers is not None
@@ -213,6 +249,9 @@ def main() -> None:
     print(f"loop wall per sim ms: timed {loop_timed:.1f} us, untimed {loop_plain:.1f} us "
           f"(real-time factor untimed {1e3 / loop_plain:.2f}); rest = run_lockstep loop "
           "and timer overhead")
+    cpu_ms = statistics.median(plain_cpus) / args.duration * 1e3
+    print(f"loop CPU per sim ms, untimed (this process + record worker): {cpu_ms:.1f} us "
+          f"(CPU real-time factor {1e3 / cpu_ms:.2f})")
     print(f"machine at end: {load_average()}")
 
 
