@@ -25,6 +25,8 @@ def main() -> None:
     p.add_argument("--duration", type=float, default=3.0, help="scenario seconds (3)")
     p.add_argument("--dyc", default="off")
     p.add_argument("--allocation", default="even")
+    p.add_argument("--inline-recording", action="store_true",
+                   help="truth.csv/bus.log in the loop's thread, not the record worker")
     args = p.parse_args()
     import tools
     import tools.lockstep_runner as lr
@@ -34,6 +36,8 @@ def main() -> None:
     res: dict[str, float] = {}
 
     def measured(*a: Any, **k: Any) -> Any:
+        if args.inline_recording:
+            k["record_in_child"] = False
         me0 = resource.getrusage(resource.RUSAGE_SELF)
         kid0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         try:
@@ -59,7 +63,9 @@ def main() -> None:
         lr.run_lockstep_session = session
     tree = Path(str(tools.__file__)).resolve().parents[1]
     total = res["loop_process_cpu_s"] + res["children_cpu_s"]
-    print(f"tree {tree}: dlc {args.dyc}/{args.allocation} {args.duration:g} s: "
+    how = "inline" if args.inline_recording else "default"
+    print(f"tree {tree} (recording {how}): dlc {args.dyc}/{args.allocation} "
+          f"{args.duration:g} s: "
           + ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
                       for k, v in res.items())
           + f"; total CPU {total:.3f} s = {total / args.duration * 1e3:.0f} us per "

@@ -23,6 +23,9 @@ from tools.record_worker import RecordWorker
 from tools.rundir import RunWriter
 
 PROGRESS_STEP_S = 1.0
+#: Default of `run_lockstep_session(record_in_child=...)`. The child only pays off when a
+#: CPU is free for it: on the saturated shared box it measured no faster (docs/runtime.md).
+RECORD_IN_CHILD = True
 
 
 @dataclass
@@ -40,14 +43,29 @@ class LockstepResult:
     recorder_cpu_s: float = 0.0  # CPU time of the record worker (truth.csv, bus.log)
 
 
+class _InlineRecorder:
+    """truth.csv and bus.log written in the loop's own thread (`record_in_child=False`)."""
+
+    cpu_s = 0.0
+
+    def __init__(self, run: RunWriter) -> None:
+        self.truth_row = run.truth.write_row
+        self.frame = run.bus.write
+
+    def close(self) -> None:
+        pass
+
+
 def run_lockstep_session(scenario: Scenario, controller: object, run: RunWriter,
                          duration_s: float, faults: Sequence[FaultSpec] = (),
-                         progress: Callable[[float, float], None] | None = None
-                         ) -> LockstepResult:
+                         progress: Callable[[float, float], None] | None = None,
+                         record_in_child: bool = RECORD_IN_CHILD) -> LockstepResult:
     """Run `scenario` for `duration_s` of virtual time, frames to bus.log, truth to
     truth.csv of `run` (the caller writes ecu.csv from the recorded frames and finishes the
-    run). Both files are formatted by a `RecordWorker` child process, complete on return."""
-    recorder = RecordWorker(run)
+    run). With `record_in_child` both files are formatted by a `RecordWorker` child
+    process, else in this thread; the files are the same bytes and complete on return."""
+    recorder: RecordWorker | _InlineRecorder = (
+        RecordWorker(run) if record_in_child else _InlineRecorder(run))
     try:
         result = _run(scenario, controller, recorder, duration_s, faults, progress)
     finally:
@@ -56,9 +74,9 @@ def run_lockstep_session(scenario: Scenario, controller: object, run: RunWriter,
     return result
 
 
-def _run(scenario: Scenario, controller: object, recorder: RecordWorker, duration_s: float,
-         faults: Sequence[FaultSpec], progress: Callable[[float, float], None] | None
-         ) -> LockstepResult:
+def _run(scenario: Scenario, controller: object, recorder: RecordWorker | _InlineRecorder,
+         duration_s: float, faults: Sequence[FaultSpec],
+         progress: Callable[[float, float], None] | None) -> LockstepResult:
     session = LockstepPlant(scenario, faults=faults, truth_sink=recorder.truth_row)
     session.network.add_listener(recorder.frame)
     node = EcuNode(session.connect("ecu"), controller, 0)  # type: ignore[arg-type]
