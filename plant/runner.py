@@ -41,7 +41,7 @@ import can
 
 from dbc.network import Network, load
 from plant.battery import Battery, BatteryParams
-from plant.driver import Driver, DriverCommand, DriverObservation, load_driver_params
+from plant.driver import Driver, DriverCommand, DriverObservation
 from plant.faults import FaultSpec, FrameFaults, combine_faults
 from plant.nodes.inverter_logic import InverterParams
 from plant.nodes.inverter_node import WHEEL_NAMES, InverterNode
@@ -105,7 +105,7 @@ class PlantRunner:
         course = scenario.course()
         x0, y0, yaw0 = Scenario.start_pose(course)
         self.vehicle.reset(speed_mps=scenario.entry_speed_mps, x_m=x0, y_m=y0, psi_rad=yaw0)
-        self.driver = driver if driver is not None else scenario.driver(load_driver_params(),
+        self.driver = driver if driver is not None else scenario.driver(scenario.driver_params(),
                                                                         course)
         self.seed = scenario.seed if seed is None else seed
         self.sensors = SensorSuite(scenario.sensors(), self.seed)
