@@ -72,6 +72,7 @@ class DriverParams:
 
     preview_time_s: float
     preview_distance_min_m: float
+    preview_heading_match: float
     neural_delay_s: float
     action_lag_s: float
     ay_feedback_gain_rad_per_mps2: float
@@ -99,6 +100,7 @@ class DriverParams:
 _DRIVER_SPECS = (
     Spec("preview_time", "s", 0.3, 3.0),
     Spec("preview_distance_min", "m", 0.5, 30.0),
+    Spec("preview_heading_match", "1", 0.0, 1.0),
     Spec("neural_delay", "s", 0.0, 0.6),
     Spec("action_lag", "s", 0.0, 0.3),
     Spec("ay_feedback_gain", "rad/(m/s^2)", 0.0, 1.0),
@@ -140,6 +142,7 @@ def load_driver_params(path: Path = DRIVER_PARAMS_PATH,
     return DriverParams(
         preview_time_s=values["preview_time"],
         preview_distance_min_m=values["preview_distance_min"],
+        preview_heading_match=values["preview_heading_match"],
         neural_delay_s=values["neural_delay"],
         action_lag_s=values["action_lag"],
         ay_feedback_gain_rad_per_mps2=values["ay_feedback_gain"],
@@ -322,6 +325,7 @@ class PreviewPoint:
     """Result of one preview search, vehicle frame (x forward, y left)."""
 
     offset_m: float            # fp: lateral offset of the path at x = lookahead
+    slope: float               # dy/dx of the path at x = lookahead (vehicle frame)
     index: int                 # sn: table point just behind the car
     lateral_error_m: float     # lateral offset of the path at x = 0 (car → path, + = left)
     target_speed_mps: float    # table speed interpolated at x = 0
@@ -386,8 +390,21 @@ class PreviewSearch:
         self._m = m
         xm, ym = self._local(m, x0, y0, c, s)
         xm1, ym1 = self._local(m + 1, x0, y0, c, s)
-        fp = ym + (ym1 - ym) * _fraction(xm, xm1, lookahead_m)
-        return PreviewPoint(fp, n - 1, lateral, v_target, slope)
+        w = _fraction(xm, xm1, lookahead_m)
+        fp = ym + (ym1 - ym) * w
+        # Path slope dy/dx at the preview point for the heading-matched law: the segment
+        # directions interpolated linearly between segment midpoints, so that it is
+        # continuous along the table (the segment's own direction steps by ~0.01 rad per
+        # table point); one more transformed point, the neighbour on the preview's side.
+        here = math.atan2(ym1 - ym, xm1 - xm)
+        angle = here
+        if w < 0.5 and m > 0:
+            xb, yb = self._local(m - 1, x0, y0, c, s)
+            angle = here + (math.atan2(ym - yb, xm - xb) - here) * (0.5 - w)
+        elif w >= 0.5 and m + 2 <= last:
+            xb, yb = self._local(m + 2, x0, y0, c, s)
+            angle = here + (math.atan2(yb - ym1, xb - xm1) - here) * (w - 0.5)
+        return PreviewPoint(fp, math.tan(angle), n - 1, lateral, v_target, slope)
 
 
 def _unit(dx: float, dy: float) -> tuple[float, float]:
@@ -475,7 +492,16 @@ class Driver:
         tp = self._preview_time_s(obs.vx_mps)
         fp = preview.offset_m
         vy_ref = obs.vy_mps - self._reference_offset_m(obs.vx_mps) * obs.yaw_rate_radps
-        ay_star = 2.0 * (fp - vy_ref * tp) / tp**2                           # eq 3.41
+        # Eq 3.41 asks for the constant ay that puts the car on the preview point after τp;
+        # the heading-matched law asks for the initial ay of the cubic that also arrives
+        # with the path's direction there (lateral speed vp = vx·slope): y(τp) = fp,
+        # ẏ(τp) = vp gives ay = (6 fp − 4 vy τp − 2 vp τp)/τp². On a straight path its
+        # error dynamics s² + (4/τp) s + 6/τp² have damping 2/√6 = 0.82 against the book
+        # law's s² + (2/τp) s + 2/τp², 0.71 (docs/scenarios.md, heading-matched preview).
+        vp = max(obs.vx_mps, _MIN_STEER_SPEED_MPS) * preview.slope
+        book = 2.0 * (fp - vy_ref * tp) / tp**2                              # eq 3.41
+        matched = (6.0 * fp - 4.0 * vy_ref * tp - 2.0 * vp * tp) / tp**2
+        ay_star = book + p.preview_heading_match * (matched - book)
         if obs.vx_mps < _STEER_HOLD_SPEED_MPS:
             return self._steer, fp, ay_star, self._steer, 0.0
         vx = max(obs.vx_mps, _MIN_STEER_SPEED_MPS)

@@ -248,3 +248,51 @@ def test_parameter_file_override_is_range_checked(tmp_path: Path) -> None:
                                                           'value = 0.2, unit = "ms"', 1))
     with pytest.raises(ConfigError, match=r"driver.toml \[driver\]: neural_delay: unit is 'ms'"):
         load_driver_params(bad)
+
+
+@settings(max_examples=40, deadline=None)
+@given(offset=st.floats(-5.0, 5.0), angle=st.floats(-0.5, 0.5), psi=st.floats(-0.4, 0.4),
+       look=st.floats(1.0, 40.0))
+def test_preview_slope_of_a_straight_line_is_its_direction_in_the_vehicle_frame(
+        offset: float, angle: float, psi: float, look: float) -> None:
+    s = np.arange(-20.0, 200.0, 7.0)
+    path = TargetPath.from_points(s * math.cos(angle), offset + s * math.sin(angle),
+                                  np.full(s.size, 20.0))
+    pt = PreviewSearch(path).search(30.0, 0.0, psi, look)
+    assert pt.slope == pytest.approx(math.tan(angle - psi), abs=1e-9)
+
+
+def test_preview_slope_on_a_circle_is_the_tangent_within_a_table_step() -> None:
+    # Left circle of radius R through the origin heading +X, points 1 deg apart: the slope at
+    # x is tan(asin(x/R)); interpolating the segment directions between their midpoints is
+    # exact to first order, so the error stays well below the 1 deg step.
+    radius = 40.0
+    theta = np.radians(np.arange(-30.0, 181.0, 1.0))
+    path = TargetPath.from_points(radius * np.sin(theta), radius * (1.0 - np.cos(theta)),
+                                  np.full(theta.size, 10.0))
+    for look in (5.0, 12.3, 25.0):
+        pt = PreviewSearch(path).search(0.0, 0.0, 0.0, look)
+        exact = math.asin(look / radius)
+        assert abs(math.atan(pt.slope) - exact) < math.radians(0.05)
+
+
+@pytest.mark.parametrize("match", [0.0, 0.5, 1.0])
+def test_ideal_lateral_acceleration_blends_eq_3_41_and_the_heading_matched_cubic(
+        match: float) -> None:
+    # Car at the origin heading +X at 20 m/s with vy = 0.3 m/s, path the straight line
+    # Y = 1 + 0.1 X: fp and the slope are exact, so ay* has a closed form.
+    params = dataclasses.replace(PARAMS, preview_heading_match=match)
+    s = np.arange(-50.0, 300.0, 5.0)
+    path = TargetPath.from_points(s, 1.0 + 0.1 * s, np.full(s.size, 20.0))
+    driver = Driver(params, FollowPath(path), PathSpeed())
+    v, vy = 20.0, 0.3
+    driver.step(DriverObservation(0.0, 0.0, 0.0, v, vy, 0.0, 0.0), 0.01)
+    tp = max(params.preview_time_s, params.preview_distance_min_m / v)
+    fp = 1.0 + 0.1 * v * tp
+    book = 2.0 * (fp - vy * tp) / tp**2                                      # eq 3.41
+    cubic = (6.0 * fp - 4.0 * vy * tp - 2.0 * v * 0.1 * tp) / tp**2
+    assert driver.internals.ay_target_mps2 == pytest.approx(
+        (1.0 - match) * book + match * cubic, rel=1e-9)
+    # The cubic y = vy t + ay t^2/2 + j t^3/6 through (tp, fp) with slope v*0.1 there:
+    jerk = 2.0 * (v * 0.1 - vy - cubic * tp) / tp**2
+    assert vy * tp + 0.5 * cubic * tp**2 + jerk * tp**3 / 6.0 == pytest.approx(fp, rel=1e-9)

@@ -15,7 +15,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
+from lockstep_teardown import close_lockstep_networks  # noqa: F401 (autouse fixture)
 
+from plant.driver import load_driver_params
+from plant.runner_lockstep import LockstepPlant
+from plant.scenario import load_scenario
 from tools.cli import main
 
 TOL_KMH, TOL_S = 2.0, 1.0
@@ -64,7 +69,31 @@ def test_nedc_start_within_the_trace_tolerance_steering_straight(tmp_path: Path)
     assert math.isclose(dist, ref, rel_tol=0.01)
 
 
-def test_dlc_60_kmh_clears_every_cone(tmp_path: Path) -> None:
-    summary = _run_only(tmp_path, "dlc", "--set", "entry_speed_kmh=60")
-    # Measured +0.059 m lane margin, 0.072 m peak path error.
+@pytest.mark.parametrize("ecu", [("--dyc", "off"), ("--dyc", "immc", "--allocation", "kkt")],
+                         ids=["baseline", "immc-kkt"])
+def test_dlc_80_kmh_clears_every_cone(tmp_path: Path, ecu: tuple[str, ...]) -> None:
+    # ISO 3888-1 at its 80 km/h on mu 1.0 through the full plant and the ECU. Measured lane
+    # margin +0.021 m (baseline) / +0.023 m (IMMC + KKT), peak path error 0.132 / 0.130 m;
+    # the book's eq 3.41 driver (heading match 0, tp 0.7 s, path margin 0.1 m) clipped a
+    # cone by 0.023 m here.
+    summary = _run_only(tmp_path, "dlc", *ecu)
+    assert summary["verdicts"]["no_cone_hit"]["pass"] is True
     assert summary["metrics"]["lane_margin_min_m"]["value"] > 0.0
+    assert summary["metrics"]["peak_path_error_m"]["value"] < 0.2
+    assert abs(summary["metrics"]["final_speed_kmh"]["value"] - 80.0) < 1.0
+
+
+def test_set_driver_key_reaches_the_plant_driver() -> None:
+    # `--set driver.KEY=VALUE` (a scenario override) must tune the driver the plant builds
+    # (plant/runner.py used to load plant/params/driver.toml without the overrides).
+    tuned = LockstepPlant(load_scenario("dlc", {"driver.preview_time": "1.4",
+                                                "driver.ay_feedback_gain": "0.25"}))
+    plain = LockstepPlant(load_scenario("dlc", {}))
+    try:
+        assert tuned.runner.driver.params.preview_time_s == 1.4
+        assert tuned.runner.driver.params.ay_feedback_gain_rad_per_mps2 == 0.25
+        assert plain.runner.driver.params == load_driver_params()
+        assert plain.runner.driver.params.preview_time_s != 1.4
+    finally:
+        tuned.close()
+        plain.close()
