@@ -32,7 +32,7 @@ from plant.scenario import load_scenario  # noqa: E402
 
 
 def cone_run(name: str, params: DriverParams, kmh: float, dt: float, x_max: float,
-             duration: float | None = None, margin_m: float = 0.1,
+             duration: float | None = None, margin_m: float = 0.15,
              mu: float | None = None) -> tuple[float, float, float]:
     sc = load_scenario(name, {"entry_speed_kmh": kmh, "cone_margin_m": margin_m})
     course = sc.course()
@@ -52,20 +52,21 @@ def main() -> None:
     parser.add_argument("--no-cycles", action="store_true", help="skip NEDC/WLTC (slow)")
     args = parser.parse_args()
     shipped = load_driver_params()
-    print("DLC 80 km/h sweep (10 ms steps, td 0.2 s): tp, H, th -> peak error, cone margin")
-    for tp, h, th in ((0.7, 0.1, 0.05), (0.7, 0.1, 0.1), (0.7, 0.2, 0.1), (0.8, 0.1, 0.1),
-                      (0.9, 0.1, 0.1), (1.0, 0.1, 0.1), (1.0, 0.3, 0.1)):
+    print("DLC 80 km/h sweep (10 ms steps, td 0.2 s, path cone margin 0.15 m): tp, H, th, "
+          "heading match -> peak error, cone margin; mu 0.5 (tanh tyres): peak error")
+    for tp, h, th, w in ((0.7, 0.1, 0.05, 0.0), (0.7, 0.1, 0.1, 0.0), (1.0, 0.1, 0.05, 0.0),
+                         (0.8, 0.1, 0.05, 0.5), (0.9, 0.1, 0.05, 0.5), (1.0, 0.1, 0.05, 0.5),
+                         (1.1, 0.1, 0.05, 0.5), (1.2, 0.1, 0.05, 0.5), (1.0, 0.1, 0.05, 0.3),
+                         (1.0, 0.1, 0.05, 0.7), (1.0, 0.1, 0.05, 1.0), (1.2, 0.1, 0.05, 1.0),
+                         (1.0, 0.2, 0.05, 0.5), (1.0, 0.0, 0.05, 0.5)):
         p = load_driver_params(overrides={"preview_time": tp, "ay_feedback_gain": h,
-                                          "action_lag": th})
+                                          "action_lag": th, "preview_heading_match": w})
         err, margin, _ = cone_run("dlc", p, 80.0, 0.01, 130.0)
-        print(f"  {tp:.2f} {h:.2f} {th:.2f}: {err:.3f} m, {margin:+.3f} m")
-    for tp, h, th in ((1.0, 0.0, 0.1), (0.6, 0.1, 0.05)):
-        p = load_driver_params(overrides={"preview_time": tp, "ay_feedback_gain": h,
-                                          "action_lag": th})
-        err, margin, _ = cone_run("dlc", p, 80.0, 0.005, 130.0)
-        print(f"  {tp:.2f} {h:.2f} {th:.2f} (5 ms): {err:.3f} m, {margin:+.3f} m")
+        err05, _, _ = cone_run("dlc", p, 80.0, 0.01, 200.0, duration=12.0, mu=0.5)
+        print(f"  {tp:.2f} {h:.2f} {th:.2f} {w:.1f}: {err:.3f} m, {margin:+.3f} m; "
+              f"mu 0.5: {err05:.3f} m")
     print("shipped tuning (5 ms steps):")
-    for margin in (0.15, 0.2):
+    for margin in (0.1, 0.2):
         err, cone, _ = cone_run("dlc", shipped, 80.0, 0.005, 130.0, margin_m=margin)
         print(f"  DLC 80 km/h, path cone margin {margin:.2f} m: peak error {err:.3f} m, "
               f"cone margin {cone:+.3f} m")

@@ -8,9 +8,14 @@ pedals into torque with the same `PedalMap`.
 Lateral (eqs 3.35-3.46): the target path is transformed into the vehicle frame, the preview
 point at x = vx·τp is interpolated (lateral offset fp), the ideal lateral acceleration
 ay* = 2(fp − vy τp)/τp² is turned into the ideal hand-wheel angle δw* = ay*/G_ay with the
-steady-state gain G_ay = vx²/(l i_s (1 + K vx²)). The human limits are a pure neural delay
-e^(−td s) and an action lag 1/(1 + th s): δw** = lag(delay(δw*)); the lateral-acceleration
-feedback Δδw = H (ay* − ay)/(1 + th s) corrects for the model error; δw = δw** + Δδw.
+steady-state gain G_ay = vx²/(l i_s (1 + K vx²)). The book's ay* ignores the direction of
+the path at the preview point; it is blended (weight preview_heading_match) with the initial
+acceleration of the cubic that reaches the preview point with the path's direction,
+(6 fp − 4 vy τp − 2 vp τp)/τp², vp = vx·slope: better damped tracking that clears the
+ISO 3888-1 cones at 80 km/h on the full plant (docs/scenarios.md, heading-matched preview).
+The human limits are a pure neural delay e^(−td s) and an action lag 1/(1 + th s):
+δw** = lag(delay(δw*)); the lateral-acceleration feedback Δδw = H (ay* − ay)/(1 + th s)
+corrects for the model error; δw = δw** + Δδw.
 
 The point the driver predicts (frame origin and vy of 3.41, preview x = vx·τp from it) is
 the body point with no steady-state lateral velocity on the nominal linear bicycle, d behind
