@@ -60,10 +60,12 @@ def _xfail(reason: str) -> pytest.MarkDecorator:
     return pytest.mark.xfail(strict=True, reason=reason)
 
 
-_STRAIGHT_FY = ("no lateral excitation: the truth axle-force peaks are 170-300 N of steering "
-                "corrections, 8 % of it (13-24 N) is below the lateral-force resolution the "
-                "a_y noise allows (0.05 m/s² x 1412 kg = 70 N per sample); measured 25-41 % "
-                "of those peaks on mu 1.0 and 0.5 (RMS errors 70-90 N, as on the DLCs)")
+_STRAIGHT_FY = ("no lateral excitation: the truth axle forces (peaks 140-320 N) are mostly the "
+                "PAC2002 tyre's own lateral force at zero slip angle (PHY/PVY shift: +47 N "
+                "front, +25 N rear tyre at static load, 85/67 N at slip 0.01), which the "
+                "ECU's tyre model lacks; 8 % of the peaks (11-25 N) is below the filter's "
+                "axle-force resolution, 23-38 N RMS on the DLCs; measured 14-35 % of the "
+                "peaks (RMS errors 36-64 N) on mu 1.0 and 0.5")
 
 STATE_CASES = [
     pytest.param(run, quantity, id=f"{run}-{quantity}",
@@ -98,13 +100,7 @@ def nis_band(dof: int, n_steps: int) -> tuple[float, float]:
     return chi2.ppf(0.025, dof) / n_steps, chi2.ppf(0.975, dof) / n_steps
 
 
-_NIS_LOW = ("NIS average ~0.5 x m: S overstates the innovations. The wheel-speed channels "
-            "(4 of 7) carry a 0.03 m/s floor (`wheel_speed_min_noise`) against 0.016 m/s of "
-            "real noise, and Q_Fy = 200 N/step spreads into the a_y prediction; a floor of "
-            "0.01 m/s gave NIS/m 0.88 but beta 0.104 instead of 0.076 deg (dry DLC)")
-
-
-@pytest.mark.parametrize("run", [pytest.param(r, marks=_xfail(_NIS_LOW)) for r in RUNS])
+@pytest.mark.parametrize("run", list(RUNS))
 def test_nis_average_in_chi2_band(run: str) -> None:
     s = score_states(_run(run))
     lo, hi = nis_band(s.nis_dof, s.n_steps)
@@ -153,10 +149,12 @@ def test_friction_step_large_excitation_rear(mu_jump: ClosedLoopRun) -> None:
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "the allocation keeps the front wheels at rho ~0.25 after the step (slip 0.016), i.e. "
-    "in the SMALL class, so the GRNN decides; it reads ~0.69 for 0.3 because the estimated "
-    "slip is 0.004 low (v_x +0.11 m/s: the ECU's wheel-speed model has no tyre slip offset, "
-    "PAC2002 Fx(s=0) = -0.039 Fz) and the GRNN is that sensitive to slip at rho 0.25"))
+    "the allocation keeps the front wheels at rho ~0.25 after the step, in the SMALL class, "
+    "where the mu information is the slip beyond the linear curve: 0.0035 (truth 0.0165 vs "
+    "0.013 linear), i.e. 0.07 m/s of v_x at 20 m/s. With all four wheels driven in the "
+    "non-linear range the wheel-speed model (linear slip, zero-force slip offset included) "
+    "biases v_x by +0.04 m/s after the step, the estimated front slip is 0.013-0.014 and "
+    "the GRNN reads 0.63 for 0.3 (integrating the measured a_x for v_x instead: +0.037)"))
 def test_friction_step_front_axle(mu_jump: ClosedLoopRun) -> None:
     r = mu_jump
     t_jump, truth, _ = _step_window(r, 0)
@@ -171,12 +169,6 @@ def small_excitation() -> ClosedLoopRun:
                                                 "profile_start_s": 0.5})
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "both axles settle at 0.66 on mu 0.5 (front 0.66 after 1.5 s, rear 0.657 after 2 s; "
-    "limit 0.5 +- 0.15): the GRNN reads the small-excitation slip 0.004 low for the same "
-    "cause as the front axle after the mu step (no tyre slip offset in the ECU's "
-    "wheel-speed model, so v_x is biased +0.05 m/s); it was 0.647 / 0.62 before the ECU's "
-    "pedal map and fast path changed the closed loop"))
 def test_friction_small_excitation_converges(small_excitation: ClosedLoopRun) -> None:
     r = small_excitation
     mu = _axle_mu(r)

@@ -15,7 +15,12 @@ from functools import lru_cache
 import numpy as np
 
 from ecu.estimation.friction_data import FrictionModel, TrainingConfig, build_friction_model
-from ecu.estimation.params import EstimationParams, RollSteer, load_estimation_params
+from ecu.estimation.params import (
+    EstimationParams,
+    LongitudinalSlipModel,
+    RollSteer,
+    load_estimation_params,
+)
 
 FZ0 = 4000.0  # N
 
@@ -74,12 +79,30 @@ def small_friction_model() -> FrictionModel:
 
 # -- a small truth simulator for estimator-level tests ---------------------------------------
 
+# Process and wheel-speed model noise for the synthetic truth. The calibration's values
+# come from the per-channel NIS study against the plant (PAC2002 with relaxation, whose
+# forces the ECU's relaxed Dugoff model follows closely: Q_Fy 10 N/step). The synthetic
+# truth's MF-like tyre has no force lag and a different curve shape, a larger model error
+# that Q must cover; these are the values the synthetic tests were calibrated with (measured
+# with the plant values instead: dry-weave v_x RMS 0.062 m/s, the gyro-loss and yaw-rate
+# fault tests lose beta by 1.1-1.2 deg, the parked car drifts to v_y 0.095 m/s).
+SYNTHETIC_MODEL_NOISE = {
+    "process_noise_vx": 0.02, "process_noise_vy": 0.02, "process_noise_yaw_rate": 0.002,
+    "process_noise_lateral_force": 200.0, "wheel_slip_noise_gain": 0.5,
+    "wheel_speed_min_noise": 0.03,
+}
+
+
 def synthetic_params(pair_noise: float | None = None) -> EstimationParams:
     """The ECU calibration matched to `simulate_truth`: that truth has no body roll, so the
-    estimator's roll-steer compensation is switched off; `pair_noise` optionally re-enables
-    the axle-pair likelihood (off in the calibration, see docs/estimation.md)."""
+    estimator's roll-steer compensation is switched off, and its test tyre has a
+    load-independent slip stiffness and no zero-force slip, so the PAC2002 terms of the
+    wheel-speed model are too; `pair_noise` optionally re-enables the axle-pair likelihood
+    (off in the calibration, see docs/estimation.md)."""
     p = load_estimation_params()
-    p = dataclasses.replace(p, roll_steer=RollSteer(0.0, 0.0, 0.0))
+    p = dataclasses.replace(p, roll_steer=RollSteer(0.0, 0.0, 0.0),
+                            longitudinal_slip=LongitudinalSlipModel(0.0, 0.0, 0.0, 0.0),
+                            ukf=dataclasses.replace(p.ukf, **SYNTHETIC_MODEL_NOISE))
     if pair_noise is not None:
         p = dataclasses.replace(p, friction=dataclasses.replace(p.friction,
                                                                 pair_noise=pair_noise))

@@ -210,7 +210,6 @@ class Estimator:
         delta_f = self._delta + rs.roll_steer_front * roll
         delta_r = rs.roll_steer_rear * roll
         mu_f, mu_r = self.friction.mu[AXLES].tolist()
-        k_x = self.p.longitudinal_slip_stiffness
         inputs = self.model.inputs(
             delta=delta_f, delta_rear=delta_r, fx=fx, fz=fz, mu=[mu_f, mu_f, mu_r, mu_r],
             wheel_speed=omega,
@@ -218,7 +217,10 @@ class Estimator:
             # to 0.4 g (already softened by saturation and load transfer) and feeding it back
             # double-counts that nonlinearity (measured: β RMS 0.55° instead of 0.20°).
             c_alpha=self.model.cornering_stiffness_list(fz, 1.0, 1.0),
-            c_x=[k_x * f for f in fz])
+            c_x=self.model.slip_stiffness_list(fz),
+            # The wheel-speed model counts slip from the tyre's zero-force slip (PAC2002 SHx):
+            # without it a free-rolling wheel reads ~0.2 % fast and v_x +0.05 m/s at 90 km/h.
+            slip_offset=self.model.zero_force_slip_list(fz))
 
         if self.ukf is None:
             known = [w for w, ok in zip(z[3:], mask[3:], strict=True) if ok]

@@ -137,6 +137,19 @@ class RollSteer:
 
 
 @dataclass(frozen=True)
+class LongitudinalSlipModel:
+    """Load dependence and horizontal shift of the tyre's longitudinal slip curve near zero
+    slip, in PAC2002 form (dfz = (Fz - FNOMIN) / FNOMIN):
+    Kx / Fz = (PKX1 + PKX2 dfz) exp(PKX3 dfz), and the force is zero at the slip
+    s0 = -(PHX1 + PHX2 dfz) (the PAC2002 Fx(s = 0) = Kx SHx is not zero)."""
+
+    stiffness_load_linear: float  # 1 (PKX2)
+    stiffness_load_exponent: float  # 1 (PKX3)
+    shift: float  # 1 (PHX1)
+    shift_load: float  # 1 (PHX2)
+
+
+@dataclass(frozen=True)
 class EstimationParams:
     vehicle: VehicleCalibration
     noise: SensorNoise
@@ -145,7 +158,8 @@ class EstimationParams:
     friction: FrictionTuning
     cornering: CorneringTuning
     roll_steer: RollSteer
-    longitudinal_slip_stiffness: float  # 1 (Kx / Fz)
+    longitudinal_slip_stiffness: float  # 1 (Kx / Fz at FNOMIN, PKX1)
+    longitudinal_slip: LongitudinalSlipModel
     cornering_load_shape: float  # 1 (PKY2)
     nominal_load: float  # N (FNOMIN)
     period: float  # s
@@ -222,6 +236,9 @@ _SECTION_SPECS: dict[str, tuple[Spec, ...]] = {
                    Spec("roll_steer_front", "rad/rad", -0.5, 0.5),
                    Spec("roll_steer_rear", "rad/rad", -0.5, 0.5)),
     "tyre": (Spec("longitudinal_slip_stiffness", "1", 1.0, 100.0),
+             Spec("slip_stiffness_load_linear", "1", -10.0, 10.0),
+             Spec("slip_stiffness_load_exponent", "1", -2.0, 2.0),
+             Spec("slip_shift", "1", -0.02, 0.02), Spec("slip_shift_load", "1", -0.02, 0.02),
              Spec("cornering_load_shape", "1", 0.5, 10.0),
              Spec("nominal_load", "N", 500.0, 20000.0)),
     "timing": (Spec("period", "s", 1e-3, 0.1),),
@@ -251,6 +268,10 @@ def load_estimation_params(
         cornering=_build(CorneringTuning, sec["cornering"]),
         roll_steer=_build(RollSteer, sec["roll_steer"]),
         longitudinal_slip_stiffness=sec["tyre"]["longitudinal_slip_stiffness"],
+        longitudinal_slip=LongitudinalSlipModel(
+            stiffness_load_linear=sec["tyre"]["slip_stiffness_load_linear"],
+            stiffness_load_exponent=sec["tyre"]["slip_stiffness_load_exponent"],
+            shift=sec["tyre"]["slip_shift"], shift_load=sec["tyre"]["slip_shift_load"]),
         cornering_load_shape=sec["tyre"]["cornering_load_shape"],
         nominal_load=sec["tyre"]["nominal_load"],
         period=sec["timing"]["period"],

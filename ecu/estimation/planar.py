@@ -109,7 +109,8 @@ class ModelInputs:
     def __init__(self, model: PlanarModel, delta: float, fx: Sequence[float] | Array,
                  fz: Sequence[float] | Array, mu: Sequence[float] | Array,
                  wheel_speed: Sequence[float] | Array, c_alpha: Sequence[float] | Array,
-                 c_x: Sequence[float] | Array, delta_rear: float = 0.0) -> None:
+                 c_x: Sequence[float] | Array, delta_rear: float = 0.0,
+                 slip_offset: Sequence[float] | None = None) -> None:
         fxl, fzl, mul = _floats(fx), _floats(fz), _floats(mu)
         wsl, cal, cxl = _floats(wheel_speed), _floats(c_alpha), _floats(c_x)
         self.delta = delta  # rad, front road-wheel angle
@@ -123,8 +124,11 @@ class ModelInputs:
         self.all_known = all(known)
         rw_den = [max(abs(v), v_min) for v in rw]
         fallback, gain = [], []
-        for f, c in zip(fxl, cxl, strict=True):
-            q = f / max(c, 1.0)
+        s0 = [0.0] * 4 if slip_offset is None else _floats(slip_offset)
+        for f, c, o in zip(fxl, cxl, s0, strict=True):
+            # Slip the force needs on the linear part of the curve, counted from the slip at
+            # which the tyre's force is zero (PAC2002 SHx; `zero_force_slip_list`).
+            q = f / max(c, 1.0) + o
             fallback.append(min(max(q, -0.1), 0.1))
             s_lin = min(max(q, -0.05), 0.05)
             # Inverse of the slip definition: driving Rω = v/(1-s), braking Rω = v(1+s).
@@ -232,8 +236,10 @@ class PlanarModel:
     def inputs(self, delta: float, fx: Sequence[float] | Array, fz: Sequence[float] | Array,
                mu: Sequence[float] | Array, wheel_speed: Sequence[float] | Array,
                c_alpha: Sequence[float] | Array, c_x: Sequence[float] | Array,
-               delta_rear: float = 0.0) -> ModelInputs:
-        return ModelInputs(self, delta, fx, fz, mu, wheel_speed, c_alpha, c_x, delta_rear)
+               delta_rear: float = 0.0,
+               slip_offset: Sequence[float] | None = None) -> ModelInputs:
+        return ModelInputs(self, delta, fx, fz, mu, wheel_speed, c_alpha, c_x, delta_rear,
+                           slip_offset)
 
     # -- loads and stiffnesses -------------------------------------------------------------
     def vertical_loads_list(self, ax: float, ay: float) -> list[float]:
@@ -264,8 +270,22 @@ class PlanarModel:
         return np.array(self.cornering_stiffness_list(
             np.asarray(fz, dtype=float).tolist(), float(axle_scale[0]), float(axle_scale[1])))
 
+    def slip_stiffness_list(self, fz: Sequence[float]) -> list[float]:
+        """Longitudinal slip stiffness per wheel [N per unit slip] with the PAC2002 load
+        dependence Kx = Fz (PKX1 + PKX2 dfz) exp(PKX3 dfz), dfz = Fz/FNOMIN - 1."""
+        k1, ls, fz0 = self.p.longitudinal_slip_stiffness, self.p.longitudinal_slip, \
+            self.p.nominal_load
+        k2, k3 = ls.stiffness_load_linear, ls.stiffness_load_exponent
+        return [z * (k1 + k2 * (z / fz0 - 1.0)) * math.exp(k3 * (z / fz0 - 1.0)) for z in fz]
+
     def slip_stiffness(self, fz: Array) -> Array:
-        return np.asarray(self.p.longitudinal_slip_stiffness * fz, dtype=float)
+        return np.array(self.slip_stiffness_list(np.asarray(fz, dtype=float).tolist()))
+
+    def zero_force_slip_list(self, fz: Sequence[float]) -> list[float]:
+        """Slip ratio per wheel at which the tyre's longitudinal force is zero: -SHx of
+        PAC2002, SHx = PHX1 + PHX2 dfz (a free-rolling wheel turns ~0.2 % faster than v/R)."""
+        ls, fz0 = self.p.longitudinal_slip, self.p.nominal_load
+        return [-(ls.shift + ls.shift_load * (z / fz0 - 1.0)) for z in fz]
 
     # -- kinematics --------------------------------------------------------------------------
     def wheel_kinematics(self, X: Array, inp: ModelInputs) -> tuple[Array, Array]:
