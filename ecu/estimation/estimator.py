@@ -66,6 +66,8 @@ class Estimator:
         self.Q = np.diag(np.array([u.process_noise_vx, u.process_noise_vy,
                                    u.process_noise_yaw_rate]
                                   + [u.process_noise_lateral_force] * 4) ** 2)
+        self._q_fy = (u.process_noise_lateral_force ** 2,
+                      u.process_noise_lateral_force_large ** 2)
         n = params.noise
         self.r_imu = np.array([n.accel_x_noise, n.accel_y_noise, n.yaw_rate_noise]) ** 2
         self._r_wheel0 = (params.vehicle.wheel_radius * n.wheel_speed_noise) ** 2 \
@@ -231,7 +233,16 @@ class Estimator:
             self.ukf = UnscentedKalmanFilter(x0, self.P0, u.alpha, u.beta, u.kappa)
         ukf = self.ukf
 
-        ukf.predict(lambda X: self.model.f(X, inputs, dt), self.Q)
+        # Tyre-force process noise per wheel: the ECU's Dugoff curve follows the plant tyre
+        # closely in the linear range, less so past it, so a wheel the friction layer classed
+        # LARGE (last step) gets the larger Q (measured: sine with dwell at μ 0.5, peak
+        # sideslip 5.63° with the small Q on every wheel, above the 5.60° bound).
+        large = self.friction.classifier.state.tolist()
+        q_fy = self._q_fy
+        Q = self.Q
+        for i in range(4):
+            Q[3 + i, 3 + i] = q_fy[1] if large[i] == _LARGE else q_fy[0]
+        ukf.predict(lambda X: self.model.f(X, inputs, dt), Q)
 
         # Wheel-speed measurement: variance grows with the slip the wheel force needs, and a
         # wheel that visibly slips beyond the linear range is not a speed sensor this step.
@@ -245,7 +256,6 @@ class Estimator:
         # μ step 0.9 -> 0.3 while accelerating: v_x +0.3 m/s, which hid the front slip).
         # Its variance grows by its own squared innovation, so a wheel that fits the model
         # keeps its weight and one that spins loses it.
-        large = self.friction.classifier.state.tolist()
         noise_gain = u.wheel_slip_noise_gain
         r_wheel = [0.0] * 4
         for i in range(4):
