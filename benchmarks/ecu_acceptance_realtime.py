@@ -79,6 +79,8 @@ def main() -> int:
     ap.add_argument("--dyc", default="off")
     ap.add_argument("--allocation", default="even")
     ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--slow-task", choices=("process", "thread"), default="process",
+                    help="where the ECU's 10 ms step runs (ddev-hil run --slow-task)")
     ap.add_argument("--out", type=Path, default=None, help="run directory (new or empty)")
     ap.add_argument("--run-dir", type=Path, default=None, help="analyse this run instead")
     args = ap.parse_args()
@@ -89,7 +91,7 @@ def main() -> int:
         run = args.out or Path(tempfile.mkdtemp(prefix="ecu_acc_")) / "run"
         cmd = [sys.executable, "-m", "tools.cli", "run", "dlc", "--set", "repeat=5",
                "--duration", repr(args.seconds), "--dyc", args.dyc, "--allocation",
-               args.allocation, "--out", str(run)]
+               args.allocation, "--slow-task", args.slow_task, "--out", str(run)]
         rc = subprocess.call(cmd, cwd=ROOT)
         if rc != 0:
             return rc

@@ -153,14 +153,21 @@ def test_ctrl_c_stops_everything_and_leaves_an_incomplete_valid_run(tmp_path: Pa
     assert 0 < s["truth_rows"] < 30_000
 
 
+def _ppid(pid: int) -> int:
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+
+
 def test_crashed_ecu_stops_the_plant_cleanly(tmp_path: Path) -> None:
     bus = f"rtcrash{os.getpid()}"
     out = tmp_path / "run"
     proc = start_run(bus, out, 30.0)
     wait_for_plant(out, proc)
-    ecu = [p for p in processes_with(bus)
-           if " ecu " in Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode()]
-    assert len(ecu) == 1
+    ecus = [p for p in processes_with(bus)
+            if " ecu " in Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode()]
+    # The ECU and its forked 10 ms worker (ecu/controller_process.py) share the command line;
+    # the ECU is the one whose parent is not an ECU. Killing it must take the worker too.
+    ecu = [p for p in ecus if _ppid(p) not in ecus]
+    assert len(ecu) == 1 and len(ecus) == 2, ecus
     os.kill(ecu[0], signal.SIGKILL)
     stdout, _ = proc.communicate(timeout=120)
     assert proc.returncode == 1, stdout

@@ -60,6 +60,7 @@ class RunOptions:
     time_scale: float = 1.0
     out: Path | None = None
     report: bool = True   # False: no plots/report.html (the campaign draws its own)
+    slow_task: str = "process"  # real time: where the ECU's 10 ms step runs (ddev-hil ecu)
 
 
 @dataclass
@@ -278,7 +279,7 @@ def run_realtime(prep: Prepared, run: RunWriter, say: Callable[[str], None],
     py = sys.executable
     ecu_argv = [py, "-m", "tools.cli", "ecu", "--bus", prep.spec, "--time-scale", repr(k),
                 "--duration", repr(ECU_EXTRA_S + prep.duration_s),
-                "--dyc", opts.dyc, "--allocation", opts.allocation]
+                "--dyc", opts.dyc, "--allocation", opts.allocation, "--slow-task", opts.slow_task]
     # The plant writes truth.csv itself (1 kHz rows, repr floats like tools.rundir); the
     # run writer's own handle on it is closed first so that only the plant writes it.
     run.truth.close()

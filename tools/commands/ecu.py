@@ -1,7 +1,10 @@
 """`ddev-hil ecu`: run the supervisory ECU as a real-time process on a CAN bus.
 
 The 1 ms task (RX supervision, modes, fast path, ECU_TorqueCmd) runs in the main thread,
-the 10 ms task (control seam, ECU_BrakeCmd and diagnostics) in its own thread (docs/ecu.md).
+the 10 ms task (control seam, ECU_BrakeCmd and diagnostics) in its own thread (docs/ecu.md);
+with `--slow-task process` (the default) that thread hands the estimation / DYC / allocation
+step to a forked worker process, so it does not hold the interpreter lock the 1 ms thread
+needs (ecu/controller_process.py).
 Prints a health line every `health_period` (ecu/params/ecu_node.toml) and a timing summary
 at the end. Ctrl-C stops cleanly (exit 0 after the summary). `--dyc off --allocation even` is the
 driver-demand baseline; every other combination runs ecu.controller (estimation + DYC +
@@ -22,11 +25,14 @@ from dbc.runtime.realtime import IdleGcCollector, realtime_session
 from dbc.runtime.stats import nearest_rank
 from ecu.budgets import violations
 from ecu.controller import ALLOCATIONS, DYC_MODES, build_controller
+from ecu.controller_process import ProcessController
 from ecu.node import EcuNode
 from ecu.tasks import RealtimeRunner
+from ecu.tasks_io import Controller
 
 DYC_CHOICES = DYC_MODES
 ALLOC_CHOICES = ALLOCATIONS
+SLOW_TASK_CHOICES = ("process", "thread")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -42,6 +48,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="K wall seconds per scenario second (>= 1; default 1)")
     p.add_argument("--duration", type=float, default=None,
                    help="stop after S scenario seconds (default: until Ctrl-C)")
+    p.add_argument("--slow-task", choices=SLOW_TASK_CHOICES, default="process",
+                   help="where the 10 ms task's estimation/DYC/allocation runs: a worker "
+                        "process (default) or the 10 ms thread itself")
     p.add_argument("--no-realtime", action="store_true",
                    help="skip SCHED_FIFO / mlockall / gc freeze (they are best effort anyway)")
     p.set_defaults(func=run)
@@ -89,6 +98,17 @@ def run(args: argparse.Namespace) -> int:
                           "plant and ECU in one process (ddev-hil run --bus lockstep)")
     clock = WallClock(time_scale=args.time_scale)  # validates the scale
     controller = build_controller(args.dyc, args.allocation)
+    # Forked here, before the bus is open and before any thread exists (ecu/controller_process.py).
+    worker = ProcessController(controller) if args.slow_task == "process" else None
+    try:
+        return _run_node(args, spec, why, clock, worker or controller)
+    finally:
+        if worker is not None:
+            worker.close()
+
+
+def _run_node(args: argparse.Namespace, spec: str, why: str, clock: WallClock,
+              controller: Controller) -> int:
     bus = open_bus(spec)
     try:
         node = EcuNode(bus, controller, clock.now_ns())
@@ -98,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
         until = (clock.now_ns() + round(args.duration * 1e9) if args.duration is not None
                  else sys.maxsize)
         print(f"ecu: bus {spec} ({why}), time scale {args.time_scale:g}, dyc {args.dyc}, "
-              f"allocation {args.allocation}", flush=True)
+              f"allocation {args.allocation}, 10 ms step in the {args.slow_task}", flush=True)
         interrupted = False
         if args.no_realtime:
             try:
@@ -115,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
         out = summary(runner, node)
         out["interrupted"] = interrupted
         out["gc"] = gc_hook.stats()
+        out["slow_task"] = args.slow_task
         print(json.dumps(out, indent=1, sort_keys=True), flush=True)
     finally:
         bus.shutdown()

@@ -30,6 +30,9 @@ def add_run_arguments(p: argparse.ArgumentParser, with_scenario: bool = True) ->
                    help="scenario parameter override (repeatable)")
     p.add_argument("--time-scale", type=float, default=1.0,
                    help="K wall seconds per scenario second, >= 1 (real time only)")
+    p.add_argument("--slow-task", choices=("process", "thread"), default="process",
+                   help="real time: the ECU's 10 ms step in a worker process (default) or in "
+                        "its 10 ms thread (ddev-hil ecu --slow-task)")
     p.add_argument("--out", type=Path, default=None,
                    help="run directory (new or empty; default runs/SCENARIO-TIMESTAMP)")
 
@@ -38,7 +41,8 @@ def options_from(args: argparse.Namespace, scenario: str) -> RunOptions:
     return RunOptions(scenario=scenario, bus=args.bus, duration_s=args.duration,
                       seed=args.seed, mu=args.mu, speed_kmh=args.speed_kmh, dyc=args.dyc,
                       allocation=args.allocation, faults=tuple(args.fault),
-                      sets=tuple(args.set), time_scale=args.time_scale, out=args.out)
+                      sets=tuple(args.set), time_scale=args.time_scale, out=args.out,
+                      slow_task=args.slow_task)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
