@@ -28,6 +28,7 @@ import cantools
 import pytest
 from cantools.logreader import Parser
 
+from dbc.errors import HilError
 from dbc.network import load
 from tools import microvm
 from tools.rundir import read_bus_log, read_summary, write_json_atomic
@@ -510,6 +511,53 @@ def test_guest_script_is_valid_sh_and_quotes_the_command(tmp_path: Path) -> None
                                        "/proc/uptime", shlex.join(command), "exit $status")]
     assert order == sorted(order)
     assert f"DDEV_VCAN_RESULTS={shlex.quote(str(results))}" in script
+    # The guest's numba reads the kernels the host compiled, for the same CPU target.
+    assert f"export NUMBA_CACHE_DIR={shlex.quote(str(microvm.KERNEL_CACHE))}" in script
+    assert f"export NUMBA_CPU_NAME={microvm.kernel_cpu_name()}" in script
+    assert script.index("NUMBA_CACHE_DIR") < script.index(shlex.join(command))
+
+
+def test_kernel_cache_is_compiled_on_the_host_and_hit_by_a_process_like_the_guest(
+        tmp_path: Path) -> None:
+    project, cache = tmp_path / "proj", tmp_path / "cache"
+    (project / "kpkg").mkdir(parents=True)
+    (project / "kpkg" / "__init__.py").write_text("")
+    (project / "kpkg" / "kmod.py").write_text(
+        "from dbc.runtime.jit import kernel\n\n"
+        "@kernel('float64(float64)')\n"
+        "def twice(x):\n    return 2.0 * x\n")
+    assert microvm.build_kernel_cache(project, cache, ("kpkg.kmod", "kpkg.absent")) \
+        == ["kpkg.kmod"]
+    assert list(cache.rglob("kmod.twice-*.nbi")) and list(cache.rglob("kmod.twice-*.nbc"))
+    # A later process with the guest's environment loads the kernel instead of compiling it.
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache),
+           "NUMBA_CPU_NAME": microvm.kernel_cpu_name(),
+           "PYTHONPATH": f"{project}{os.pathsep}{root}"}
+    probe = "from kpkg import kmod; print(sum(kmod.twice.stats.cache_hits.values()))"
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True,
+                         text=True, check=True, timeout=120)
+    assert out.stdout.strip() == "1", out.stderr
+    # A module that fails to import is one line naming it.
+    (project / "kpkg" / "broken.py").write_text("raise RuntimeError('no such sensor')\n")
+    with pytest.raises(HilError, match=r"kpkg\.broken.*RuntimeError: no such sensor"):
+        microvm.build_kernel_cache(project, cache, ("kpkg.broken",))
+
+
+def test_kernel_modules_import_every_module_that_defines_a_kernel() -> None:
+    root = Path(__file__).resolve().parents[1]
+    defining = sorted(
+        ".".join(path.relative_to(root).with_suffix("").parts)
+        for package in ("dbc", "plant", "ecu", "tools")
+        for path in (root / package).rglob("*.py")
+        if path.name != "jit.py" and "@kernel(" in path.read_text(encoding="utf-8"))
+    probe = ("import sys, " + ", ".join(microvm.KERNEL_MODULES)
+             + "; print('\\n'.join(sorted(sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True, timeout=300, cwd=root)
+    imported = set(out.stdout.split())
+    missed = [m for m in defining if m not in imported]
+    assert not missed, f"add to microvm.KERNEL_MODULES (or import from them): {missed}"
 
 
 def test_fast_paths_never_hide_the_results_dir(tmp_path: Path) -> None:
@@ -518,6 +566,9 @@ def test_fast_paths_never_hide_the_results_dir(tmp_path: Path) -> None:
     assert Path(sys.base_prefix).resolve() in microvm.fast_paths(tmp_path)
     inside_project = microvm.PROJECT_ROOT / "build" / "results"
     assert microvm.PROJECT_ROOT not in microvm.fast_paths(inside_project)
+    # Nor the shared kernel cache.
+    for path in microvm.fast_paths(tmp_path):
+        assert not microvm.KERNEL_CACHE.resolve().is_relative_to(path)
 
 
 def test_vng_command_line(tmp_path: Path) -> None:
@@ -526,7 +577,8 @@ def test_vng_command_line(tmp_path: Path) -> None:
     argv = microvm.vng_argv(tools, tmp_path / "g.sh", tmp_path, 1024, 2)
     assert argv[:3] == ["/v/bin/vng", "--run", "/boot/vmlinuz-x"]
     assert "--disable-kvm" in argv
-    assert argv[argv.index("--rwdir") + 1] == str(tmp_path)
+    shared = [argv[i + 1] for i, a in enumerate(argv) if a == "--rwdir"]
+    assert shared == [str(tmp_path), str(microvm.KERNEL_CACHE)]
     assert argv[argv.index("--memory") + 1] == "1024M"
     assert argv[argv.index("--cpus") + 1] == "2"
     qemu_opts = next(a for a in argv if a.startswith("--qemu-opts="))

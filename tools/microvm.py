@@ -170,16 +170,17 @@ def fast_paths(results_dir: Path) -> list[Path]:
 
     /usr (can-utils, the system libraries), the interpreter's own prefix (its stdlib: under
     /usr for a distribution Python, elsewhere for a pyenv or uv one), the virtualenv and the
-    project. A directory that contains the results directory is left out: the bind mount
-    would hide the shared one.
+    project. A directory that contains the results directory or KERNEL_CACHE is left out: the
+    bind mount would hide the shared one.
     """
     venv = Path(sys.prefix).resolve()
     base = Path(sys.base_prefix).resolve()
     paths = [Path("/usr"), base, venv, PROJECT_ROOT]
-    results = results_dir.resolve()
+    shared = [results_dir.resolve(), KERNEL_CACHE.resolve()]
     kept: list[Path] = []
     for path in paths:
-        if results.is_relative_to(path) or any(path.is_relative_to(k) for k in kept):
+        if any(d.is_relative_to(path) for d in shared) or any(path.is_relative_to(k)
+                                                               for k in kept):
             continue
         kept.append(path)
     return kept
@@ -187,10 +188,25 @@ def fast_paths(results_dir: Path) -> list[Path]:
 
 # What the guest imports from the project; compiled on the host before a boot (precompile()).
 PROJECT_PACKAGES = ("dbc", "plant", "ecu", "tools", "tests")
+# Importing these compiles every numba kernel of the project (dbc/runtime/jit.py: explicit
+# signatures, compiled at import) or loads it from the cache. tests/test_vcan_microvm.py
+# checks that no module defining a kernel is missed.
+KERNEL_MODULES = ("ecu.estimation.estimator",)
+# numba's cache for the guest. Its locators only use a directory they can write to (they probe
+# it with a temporary file), and the guest sees the project read-only, so the __pycache__
+# entries the host wrote are invisible there and every guest process would compile the kernels
+# again at emulation speed (~40x slower). This directory is filled on the host before the boot,
+# shared read-write (--rwdir) and named by NUMBA_CACHE_DIR on both sides; the generic CPU
+# target (dbc/runtime/jit.py) makes the host's machine code valid on the guest's Nehalem.
+# Outside the project and the virtualenv: the guest bind-mounts those read-only over the
+# shared directory otherwise (fast_paths leaves out what contains a shared directory).
+KERNEL_CACHE = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") \
+    / "ddev-hil" / "numba-microvm"
 
 
-def precompile(project: Path = PROJECT_ROOT) -> float:
-    """Write the byte-code of the project and the virtualenv on the host; return seconds.
+def precompile(project: Path = PROJECT_ROOT, kernel_cache: Path = KERNEL_CACHE) -> float:
+    """Write the byte-code of the project and the virtualenv, and the compiled numba kernels
+    into `kernel_cache` (build_kernel_cache), on the host; return seconds.
 
     The guest sees these files read-only, so a module without an up-to-date .pyc is compiled
     again in every guest process, at emulation speed. An editable install is never compiled
@@ -207,7 +223,35 @@ def precompile(project: Path = PROJECT_ROOT) -> float:
         # quiet=2: only errors; a file that does not compile (a test fixture) is not ours
         # to fail on here, the guest would report it when importing.
         compileall.compile_dir(directory, quiet=2, workers=1)
+    build_kernel_cache(project, kernel_cache)
     return time.monotonic() - start
+
+
+def kernel_cpu_name() -> str:
+    """The numba CPU target of host and guest (dbc/runtime/jit.py's default unless set)."""
+    return os.environ.get("NUMBA_CPU_NAME", "generic")
+
+
+def build_kernel_cache(project: Path, cache: Path,
+                       modules: Sequence[str] = KERNEL_MODULES) -> list[str]:
+    """Compile the kernels of `modules` (those present in `project`) into `cache`; return them.
+
+    One host process imports them with NUMBA_CACHE_DIR=cache: a current entry is a cache hit
+    (milliseconds), a stale or missing one is compiled and written. A failure is a HilError
+    naming the module and the interpreter's last line of error output."""
+    present = [m for m in modules if (project / (m.replace(".", "/") + ".py")).is_file()]
+    if not present:
+        return []
+    cache.mkdir(parents=True, exist_ok=True)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "NUMBA_CPU_NAME": kernel_cpu_name(),
+           "PYTHONPATH": os.pathsep.join([str(project), os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-c", "import " + ", ".join(present)], env=env,
+                          cwd=str(project), capture_output=True, text=True, timeout=900)
+    if done.returncode != 0:
+        last = (done.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise HilError(f"microvm: compiling the kernels of {', '.join(present)} into {cache} "
+                       f"failed: {last}")
+    return present
 
 
 def guest_script(command: Sequence[str], results_dir: Path, cwd: Path,
@@ -235,6 +279,9 @@ def guest_script(command: Sequence[str], results_dir: Path, cwd: Path,
         f"export DDEV_VCAN_RESULTS={q(str(results_dir))}",
         # The guest's view of the host files is read-only; do not try to write bytecode.
         "export PYTHONDONTWRITEBYTECODE=1",
+        # The kernels the host compiled before the boot (KERNEL_CACHE, shared read-write).
+        f"export NUMBA_CACHE_DIR={q(str(KERNEL_CACHE))}",
+        f"export NUMBA_CPU_NAME={q(kernel_cpu_name())}",
         f"cut -d' ' -f1 /proc/uptime > {q(str(state / STARTED_FILE))}",
         f"cd {q(str(cwd))}",
         shlex.join(command),
@@ -269,6 +316,7 @@ def vng_argv(tools: VmTools, script: Path, results_dir: Path, memory_mb: int,
         "--memory", f"{memory_mb}M",
         "--cpus", str(cpus),
         "--rwdir", str(results_dir),
+        "--rwdir", str(KERNEL_CACHE),
         f"--qemu-opts={qemu_opts}",
         "--exec", f"sh {shlex.quote(str(script))}",
     ]
@@ -304,6 +352,7 @@ def run(command: Sequence[str], results_dir: Path, timeout_s: float, *,
         (state / stale).unlink(missing_ok=True)
     script = state / "guest.sh"
     compile_s = precompile() if compile_first else None
+    KERNEL_CACHE.mkdir(parents=True, exist_ok=True)  # vng refuses a missing --rwdir
     binds = fast_paths(results_dir) if binds is None else binds
     script.write_text(guest_script(command, results_dir, cwd, binds))
     argv = vng_argv(tools, script, results_dir, memory_mb, cpus)
