@@ -183,17 +183,25 @@ def _reference_pair(c: HypothesisCurves, y_front: float, y_rear: float, d_alpha:
     return np.asarray(-0.5 * (r * r + e * e))
 
 
-def test_lateral_pair_loglik_is_the_fancy_index_form() -> None:
-    """Bitwise, on forces below and beyond every hypothesis' peak, loads off and on the
-    grid ends, and a NaN force (which must stay NaN, not be skipped as 'no excess')."""
-    c = _curves()
-    rng = np.random.default_rng(11)
+def pair_cases(c: HypothesisCurves, seed: int) -> list[tuple[float, ...]]:
+    """(y_front, y_rear, d_alpha, fz_front, fz_rear): forces below and beyond every
+    hypothesis' peak, loads off and on the grid ends, NaN forces (also
+    test_est_kernel_friction.py)."""
+    rng = np.random.default_rng(seed)
     cases = [(float(rng.uniform(-1.3, 1.3)), float(rng.uniform(-1.3, 1.3)),
               float(rng.uniform(-0.1, 0.1)), float(rng.uniform(500.0, 9000.0)),
               float(rng.uniform(500.0, 9000.0))) for _ in range(400)]
     cases += [(0.4, 0.35, 0.01, float(c.loads[0]), float(c.loads[-1])),
               (0.4, 1.2, -0.02, float(c.loads[-1]) * 2.0, 1.0),
               (0.4, math.nan, 0.0, 4000.0, 4000.0), (math.nan, 0.3, 0.0, 4000.0, 4000.0)]
+    return cases
+
+
+def test_lateral_pair_loglik_is_the_fancy_index_form() -> None:
+    """Bitwise, on forces below and beyond every hypothesis' peak, loads off and on the
+    grid ends, and a NaN force (which must stay NaN, not be skipped as 'no excess')."""
+    c = _curves()
+    cases = pair_cases(c, 11)
     n_excess = 0
     for yf, yr, da, ff, fr in cases:
         got = c.lateral_pair_loglik(yf, yr, da, ff, fr, 0.05)

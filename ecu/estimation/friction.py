@@ -24,6 +24,7 @@ from enum import IntEnum
 import numpy as np
 from numpy.typing import NDArray
 
+from ecu.estimation import friction_kernel
 from ecu.estimation.bayes import BayesMu
 from ecu.estimation.excitation import _LARGE, _NONE, _SMALL, ExcitationClassifier
 from ecu.estimation.friction_data import FrictionModel
@@ -99,8 +100,12 @@ class FrictionEstimator:
     the μ hypotheses (curves, likelihoods, Bayes) and the GRNN centres; only the wheels that
     enter a result are evaluated (the others were multiplied by 0)."""
 
-    def __init__(self, model: FrictionModel, tuning: FrictionTuning) -> None:
+    def __init__(self, model: FrictionModel, tuning: FrictionTuning, *,
+                 compiled: bool = True) -> None:
+        """`compiled`: the Bayes branch in one call of `friction_kernel.bayes_step` (the
+        production path); False runs the numpy reference it must reproduce (tests)."""
         self.model = model
+        self.compiled = compiled
         self.t = tuning
         self.classifier = ExcitationClassifier(tuning)
         n_groups = MEMBERSHIP.shape[0]
@@ -113,6 +118,20 @@ class FrictionEstimator:
         self._noise_y2 = tuning.bayes_noise_y ** 2
         # Per set of large-class wheels (at most 15): see _bayes_plan.
         self._plans: dict[tuple[int, ...], tuple[list[int], Array, slice | None]] = {}
+        # The kernel's constant arguments and work arrays (C-contiguous, as its signature
+        # demands), made once.
+        c = model.curves
+        self._k_curves = (np.ascontiguousarray(c._by_load),
+                          np.ascontiguousarray(c.loads, dtype=float),
+                          np.ascontiguousarray(c._load_index), np.ascontiguousarray(c._g_bc))
+        self._k_membership = np.ascontiguousarray(MEMBERSHIP)
+        self._k_pair_groups = np.arange(AXLES.start, AXLES.stop, dtype=np.int64)
+        self._k_mu = np.ascontiguousarray(c.mu, dtype=float)
+        self._k_group_ll = np.zeros((n_groups, self._n_mu))
+        self._k_mmse = np.zeros(n_groups)
+        self._k_scratch = np.zeros((5, self._n_mu))  # ≤ 4 wheel rows + the axle pair
+        self._k_no_pair = np.zeros(friction_kernel.N_PAIR_INPUTS)
+        self._k_wheels: dict[tuple[int, ...], NDArray[np.int64]] = {}
 
     def _bayes_plan(self, rows: tuple[int, ...]) -> tuple[list[int], Array, slice | None]:
         """For the large-class wheels `rows`: the groups with one of them (increasing), the
@@ -126,6 +145,57 @@ class FrictionEstimator:
             axle = slice(pos[0], pos[-1] + 1) if pos else None
             plan = self._plans[rows] = (active, block, axle)
         return plan
+
+    def _bayes_reference(self, rows: list[int], slip: list[float], tan_a: list[float],
+                         fz: list[float], fxa: list[float], fya: list[float],
+                         sigma_y: list[float], pair: AxlePair | None) -> list[float]:
+        """The Bayes branch in numpy (the oracle of `_bayes_compiled`): the large-class
+        wheels `rows` with their inputs, the axle pair if given; the posterior mean of
+        every group (those without a large-class wheel keep their belief)."""
+        # The large-class wheels' curves and likelihoods in one pass (= predict, then
+        # gaussian_loglik: the same operations, fewer numpy calls).
+        ll = self.model.curves.wheel_loglik(slip, tan_a, fz, fxa, fya, self.t.bayes_noise_x,
+                                            sigma_y)
+        # Summed per group over its large-class wheels, for the groups with one (the
+        # active ones) only: = MEMBERSHIP @ (ll in the large rows, 0 elsewhere), rows of
+        # the active groups (sums of at most two rows, exact in any order).
+        active, block, axle_rows = self._bayes_plan(tuple(rows))
+        group_ll = block @ ll
+        if pair is not None:
+            pl = self.model.curves.lateral_pair_loglik(
+                pair.y_front, pair.y_rear, pair.d_alpha, pair.fz_front, pair.fz_rear,
+                self.t.pair_noise)
+            if axle_rows is not None:
+                group_ll[axle_rows] += pl
+        self.bayes.update_rows(active, group_ll)
+        return list(self.bayes.mmse().tolist())
+
+    def _bayes_compiled(self, rows: list[int], slip: list[float], tan_a: list[float],
+                        fz: list[float], fxa: list[float], fya: list[float],
+                        sigma_y: list[float], pair: AxlePair | None) -> list[float]:
+        """`_bayes_reference` in one kernel call (friction_kernel.bayes_step, the same
+        numbers to ≤ 1e-12); entries of groups without a large-class wheel are not
+        posterior means (the caller does not read them)."""
+        key = tuple(rows)
+        wheels = self._k_wheels.get(key)
+        if wheels is None:
+            wheels = self._k_wheels[key] = np.array(rows, dtype=np.int64)
+        win = np.array([(s, t, f, yx, yy, sy) for s, t, f, yx, yy, sy
+                        in zip(slip, tan_a, fz, fxa, fya, sigma_y, strict=True)])
+        if pair is None:
+            pin, use_pair = self._k_no_pair, False
+        else:
+            pin = np.array((pair.y_front, pair.y_rear, pair.d_alpha, pair.fz_front,
+                            pair.fz_rear, self.t.pair_noise))
+            use_pair = True
+        b = self.bayes
+        by_load, loads, load_index, g_bc = self._k_curves
+        friction_kernel.bayes_step(
+            wheels, win, self.t.bayes_noise_x, pin, use_pair, by_load, loads, load_index,
+            g_bc, self._k_membership, self._k_pair_groups, b.log_prior, b.rho, b.floor,
+            self._k_mu, b.log_post, b._post, self._k_group_ll, self._k_mmse,
+            self._k_scratch)
+        return list(self._k_mmse.tolist())
 
     @property
     def mu(self) -> Array:
@@ -181,28 +251,16 @@ class FrictionEstimator:
             # mostly through its tyre model; its posterior std says how far to trust each
             # wheel's Fy, so it widens that wheel's lateral likelihood.
             fy_std, ny2 = _floats(inp.fy_std), self._noise_y2
-            # The large-class wheels' curves and likelihoods in one pass (= predict, then
-            # gaussian_loglik: the same operations, fewer numpy calls).
-            ll = self.model.curves.wheel_loglik(
-                [slip[i] for i in rows], [tan_a[i] for i in rows], [fz[i] for i in rows],
-                [fxa[i] for i in rows], [fya[i] for i in rows], self.t.bayes_noise_x,
-                [math.sqrt(ny2 + (fy_std[i] / fz[i]) * (fy_std[i] / fz[i])) for i in rows])
-            # Summed per group over its large-class wheels, for the groups with one (the
-            # active ones) only: = MEMBERSHIP @ (ll in the large rows, 0 elsewhere), rows of
-            # the active groups (sums of at most two rows, exact in any order).
-            active, block, axle_rows = self._bayes_plan(tuple(rows))
-            group_ll = block @ ll
-            if pair is not None and max(abs(pair.y_front), abs(pair.y_rear)) >= self.t.force_large:
-                # Break the β–μ loop for the axles: the wheel likelihoods above use slip
-                # angles from the UKF's β, which itself comes from the tyre model at μ̂; the
-                # axle pair needs only measured signals. Added to both axle groups.
-                pl = self.model.curves.lateral_pair_loglik(
-                    pair.y_front, pair.y_rear, pair.d_alpha, pair.fz_front, pair.fz_rear,
-                    self.t.pair_noise)
-                if axle_rows is not None:
-                    group_ll[axle_rows] += pl
-            self.bayes.update_rows(active, group_ll)
-            mmse = self.bayes.mmse().tolist()
+            sigma_y = [math.sqrt(ny2 + (fy_std[i] / fz[i]) * (fy_std[i] / fz[i])) for i in rows]
+            # Break the β–μ loop for the axles: the wheel likelihoods use slip angles from
+            # the UKF's β, which itself comes from the tyre model at μ̂; the axle pair needs
+            # only measured signals. Added to both axle groups when a force is large.
+            use_pair = pair is not None and \
+                max(abs(pair.y_front), abs(pair.y_rear)) >= self.t.force_large
+            bayes = self._bayes_compiled if self.compiled else self._bayes_reference
+            mmse = bayes(rows, [slip[i] for i in rows], [tan_a[i] for i in rows],
+                         [fz[i] for i in rows], [fxa[i] for i in rows], [fya[i] for i in rows],
+                         sigma_y, pair if use_pair else None)
             target = [m if b else t for m, b, t in zip(mmse, use_bayes, target, strict=True)]
 
         source, mu, grnn_state = self.source_list, self.mu_list, self.grnn_state
