@@ -15,11 +15,13 @@ printed on the last line.
 median of the whole step and in those at or above its 90th percentile: what makes the p99.
 
 `--paths` (use with `--passes 3` or more) sorts the steps by which friction-layer parts ran
-in them (B: hypothesis curves of large-class wheels, P: axle-pair likelihood, G: GRNN of
-small-class wheels, -: none) and prints per path the share of steps, the p50 / p99 of the
-step and the mean of each part, all on each step's floor (the pass in which that step cost
-least: load only adds time), and how many of the steps at or above the overall p99 took
-each path: which parts run on exactly the p99 steps.
+in them (B: hypothesis curves of large-class wheels — since jit6fric the compiled Bayes
+kernel, which also does the pair and the recursion —, P: axle-pair likelihood (a 0 entry
+where the kernel got a pair), G: GRNN of small-class wheels, -: none) and prints per path
+the share of steps, the p50 / p99 of the step and the mean of each part, all on each
+step's floor (the pass in which that step cost least: load only adds time), and how many
+of the steps at or above the overall p99 took each path: which parts run on exactly the
+p99 steps.
 """
 
 from __future__ import annotations
@@ -69,6 +71,8 @@ PARTS: list[tuple[Any, str, str]] = [
     (friction_data.HypothesisCurves, "lateral_pair_loglik", "    axle-pair likelihood"),
     (bayes.BayesMu, "update", "    Bayes update"),
     (bayes.BayesMu, "update_rows", "    Bayes update (rows)"),  # the hot path since estperf4
+    # curves + pair + recursion + means in one compiled call (jit6fric)
+    (friction.FrictionEstimator, "_bayes_compiled", "    Bayes kernel"),
     (cornering.CorneringStiffnessRls, "step", "  cornering RLS"),
 ]
 
@@ -98,6 +102,16 @@ def main() -> int:
     for cls, name, label in PARTS:
         if hasattr(cls, name):  # an older tree may lack a part
             setattr(cls, name, wrap(getattr(cls, name), acc[label]))
+    if hasattr(friction.FrictionEstimator, "_bayes_compiled"):
+        # The axle pair runs inside the kernel: mark the steps that pass one (a 0 entry), so
+        # that --paths still tells P from B.
+        kernel, pair_marks = friction.FrictionEstimator._bayes_compiled, acc[_PAIR]
+
+        def with_pair_mark(self: Any, *args: Any) -> Any:
+            if args[-1] is not None:
+                pair_marks.append(0)
+            return kernel(self, *args)
+        friction.FrictionEstimator._bayes_compiled = with_pair_mark  # type: ignore[method-assign]
     n_steps = 0
     per_step: list[dict[str, int]] = []  # per replayed call: label -> thread CPU ns
     floors: list[dict[str, int]] = []  # per recorded call: the parts of its cheapest pass
@@ -149,8 +163,9 @@ def main() -> int:
     return 0
 
 
-_PATH_PARTS = (("B", ("    hypothesis curves", "    wheel likelihoods")),
-               ("P", ("    axle-pair likelihood",)), ("G", ("    GRNN predict",)))
+_PAIR = "    axle-pair likelihood"
+_PATH_PARTS = (("B", ("    hypothesis curves", "    wheel likelihoods", "    Bayes kernel")),
+               ("P", (_PAIR,)), ("G", ("    GRNN predict",)))
 
 
 def print_paths(floors: list[dict[str, int]]) -> int:
