@@ -96,9 +96,12 @@ class FrictionEstimator:
     The per-wheel and per-group bookkeeping runs on Python floats and ints (the state
     `mu_list`, `grnn_state`, `source_list` in GROUP_NAMES order): on 4- and 8-element arrays a
     numpy call costs more than the arithmetic it does (`mu` and `source` are array views of
-    the lists for callers and tests). Numpy stays where it vectorises over
-    the μ hypotheses (curves, likelihoods, Bayes) and the GRNN centres; only the wheels that
-    enter a result are evaluated (the others were multiplied by 0)."""
+    the lists for callers and tests). The Bayes branch over the μ hypotheses (curves,
+    likelihoods, axle pair, recursion, posterior means) is one compiled call
+    (`friction_kernel.bayes_step`; `compiled=False` runs the numpy reference); the GRNN over
+    its 1500 centres stays numpy (its AVX-512 exp beats a scalar loop:
+    benchmarks/friction_kernel.py). Only the wheels that enter a result are evaluated (the
+    others were multiplied by 0)."""
 
     def __init__(self, model: FrictionModel, tuning: FrictionTuning, *,
                  compiled: bool = True) -> None:
