@@ -8,9 +8,10 @@ start-up, and how far it moves the estimator from the numpy reference.
 2. GRNN: `Grnn.predict` (numpy: one product, AVX-512 exp over k × 1500 centres) vs the same
    arithmetic as a numba loop (defined here, through dbc.runtime.jit: it is not shipped,
    this is the measurement that decided it), k = 1, 2, 4 query wheels.
-3. Start-up: importing ecu.estimation.friction in a fresh process with an empty numba cache
-   (NUMBA_CACHE_DIR = a new directory: the first compile) and with the cache filled (the
-   normal case), against importing numba alone.
+3. Start-up: CPU time of a fresh process importing ecu.estimation.friction with an empty
+   numba cache (NUMBA_CACHE_DIR = a new directory: the first compile) and with the cache
+   filled (the normal case), against importing numba alone and (`--base TREE`) the same
+   import from another source tree.
 4. Equivalence: the golden input sequences (tests/data/estimation_golden_*.npz) replayed
    through the estimator with the kernel and with the reference; per output the largest
    difference over the output's largest magnitude (the golden test's measure).
@@ -23,6 +24,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -122,31 +124,42 @@ def grnn(n: int) -> None:
               f"{ker[1]:6.1f}   rel diff {diff:.1e}")
 
 
-def startup(repeats: int) -> None:
+def startup(repeats: int, base: Path | None) -> None:
     def run(code: str, env: dict[str, str]) -> float:
-        out = subprocess.run([sys.executable, "-c", "import time; t = time.perf_counter(); "
-                              f"{code}; print(time.perf_counter() - t)"], env=env,
-                             capture_output=True, text=True, check=True, cwd=ROOT)
-        return float(out.stdout.split()[-1])
+        """CPU seconds (user + sys) of a fresh interpreter running `code`: on a shared box
+        the wall time is mostly other processes."""
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        subprocess.run([sys.executable, "-c", code], env=env, check=True, cwd=ROOT)
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
     env = dict(os.environ)
-    print("Start-up, wall s in a fresh process (least of "
-          f"{repeats}: load only adds; the first compile once per run):")
+    print(f"Start-up, CPU s of a fresh process (least of {repeats}; the first compile "
+          "once per run):")
     with tempfile.TemporaryDirectory() as cache:
         cold = run("import ecu.estimation.friction", {**env, "NUMBA_CACHE_DIR": cache})
         warm = [run("import ecu.estimation.friction", {**env, "NUMBA_CACHE_DIR": cache})
                 for _ in range(repeats)]
-    plain = [run("import ecu.estimation.friction_data, ecu.estimation.bayes", env)
+    numba_only = [run("import dbc.runtime.jit", env) for _ in range(repeats)]
+    # The kernel module alone after numpy + numba, loaded by file (importing it by name
+    # would import the whole ecu.estimation package first): its cache loads, including
+    # numba's one-off code-generator set-up that the first kernel of a process pays.
+    probe = ("import time, importlib.util, numpy, dbc.runtime.jit; t = time.process_time(); "
+             "s = importlib.util.spec_from_file_location('fk', 'ecu/estimation/"
+             "friction_kernel.py'); s.loader.exec_module(importlib.util.module_from_spec(s)); "
+             "print(time.process_time() - t)")
+    alone = [float(subprocess.run([sys.executable, "-c", probe], env=env, check=True,
+                                  cwd=ROOT, capture_output=True, text=True).stdout)
              for _ in range(repeats)]
-    base = [run("import dbc.runtime.jit, ecu.estimation.friction_data, "
-                "ecu.estimation.bayes", env) for _ in range(repeats)]
     print(f"  import ecu.estimation.friction, empty cache (compiles): {cold:.2f}")
-    print(f"  import ecu.estimation.friction, cache filled:          "
-          f"{min(warm):.2f}")
-    print(f"  numba + the friction modules without the kernels:      "
-          f"{min(base):.2f}")
-    print(f"  the friction modules without numba (numpy, scipy):     "
-          f"{min(plain):.2f}")
+    print(f"  import ecu.estimation.friction, cache filled:          {min(warm):.2f}")
+    print(f"  import numba alone (dbc.runtime.jit):                  {min(numba_only):.2f}")
+    print(f"  the kernel module after numpy + numba, cache filled:   {min(alone):.2f}")
+    if base is not None:
+        before = [run("import ecu.estimation.friction", {**env, "PYTHONPATH": str(base)})
+                  for _ in range(repeats)]
+        # (a read-only tree also compiles every .py: it cannot store its .pyc files)
+        print(f"  import ecu.estimation.friction from {base}: {min(before):.2f}")
 
 
 def _estimator(make: Callable[[], Estimator], compiled: bool) -> Estimator:
@@ -188,7 +201,8 @@ def equivalence() -> None:
             worst[key] = float(np.max(err))
         top = sorted(worst.items(), key=lambda kv: -kv[1])[:3]
         print(f"  {case:10s} " + ", ".join(f"{k[4:]} {v:.1e}" for k, v in top)
-              + f"; mu {worst['out_mu']:.1e}, mu_wheel {worst.get('out_mu_wheel', math.nan):.1e}")
+              + "; " + ", ".join(f"{k} {worst['out_' + k]:.1e}"
+                                 for k in ("mu_wheel", "mu_side", "mu_axle")))
 
 
 def main() -> int:
@@ -196,10 +210,12 @@ def main() -> int:
     ap.add_argument("--calls", type=int, default=3000, help="timed calls per variant")
     ap.add_argument("--repeats", type=int, default=3, help="fresh processes per start-up case")
     ap.add_argument("--only", choices=("bayes", "grnn", "startup", "equivalence"))
+    ap.add_argument("--base", type=Path, help="start-up: also import from this source tree "
+                    "(e.g. a git archive of the commit before the kernels)")
     args = ap.parse_args()
     parts: dict[str, Callable[[], None]] = {
         "bayes": lambda: bayes_branch(args.calls), "grnn": lambda: grnn(args.calls),
-        "startup": lambda: startup(args.repeats), "equivalence": equivalence}
+        "startup": lambda: startup(args.repeats, args.base), "equivalence": equivalence}
     for name, fn in parts.items():
         if args.only in (None, name):
             fn()
