@@ -29,8 +29,9 @@ from ecu.estimation.friction import (
 from ecu.estimation.friction_data import FrictionModel
 from ecu.estimation.params import EstimationParams
 from ecu.estimation.planar import N_STATES, PlanarModel, S
+from ecu.estimation.planar_kernel import measure, process
 from ecu.estimation.types import Estimates, EstimatorInputs, RejectCounters
-from ecu.estimation.ukf import UnscentedKalmanFilter
+from ecu.estimation.ukf_kernel import CompiledUnscentedKalmanFilter
 
 Array = NDArray[np.float64]
 
@@ -74,7 +75,9 @@ class Estimator:
         self._R = np.diag(np.concatenate((self.r_imu, np.full(4, self._r_wheel0))))
         self.P0 = np.diag(np.array([u.initial_std_vx, u.initial_std_vy, u.initial_std_yaw_rate]
                                    + [u.initial_std_lateral_force] * 4) ** 2)
-        self.ukf: UnscentedKalmanFilter | None = None
+        # The compiled UKF and planar model (ukf_kernel.py, planar_kernel.py); the numpy
+        # UnscentedKalmanFilter / PlanarModel.f, .h are their reference (tests).
+        self.ukf: CompiledUnscentedKalmanFilter | None = None
         self.friction = FrictionEstimator(friction_model, params.friction)
         self.cornering = CorneringStiffnessRls(params.vehicle, params.cornering)
         self.counts = _Counts()
@@ -262,7 +265,7 @@ class Estimator:
             x0 = np.zeros(N_STATES)
             x0[_VX] = vx0
             x0[_YAW] = z[2] if mask[2] else 0.0
-            self.ukf = UnscentedKalmanFilter(x0, self.P0, u.alpha, u.beta, u.kappa)
+            self.ukf = CompiledUnscentedKalmanFilter(x0, self.P0, u.alpha, u.beta, u.kappa)
         ukf = self.ukf
 
         # Tyre-force process noise per wheel: the ECU's Dugoff curve follows the plant tyre
@@ -274,11 +277,12 @@ class Estimator:
         if large != self._q_large:  # Q changes only with a wheel's class
             self._set_force_noise(large)
             self._q_large = large
-        ukf.predict(lambda X: self.model.f(X, inputs, dt), self.Q)
+        model = self.model
+        ukf.predict(lambda X: process(model, X, inputs, dt), self.Q)
 
         # Wheel-speed measurement: variance grows with the slip the wheel force needs, and a
         # wheel that visibly slips beyond the linear range is not a speed sensor this step.
-        chi, Z = ukf.measurement_points(lambda X: self.model.h(X, inputs))
+        chi, Z = ukf.measurement_points(lambda X: measure(model, X, inputs))
         pred = ukf.predicted_measurement(Z).tolist()
         vref = max(abs(float(ukf.x[_VX])), u.min_speed)
         slip_gate = u.wheel_slip_gate * vref

@@ -153,7 +153,11 @@ class ModelInputs:
         self.rw_l, self.rw_den_l, self.known_l = rw, rw_den, known
         self.slip_fallback_l, self.speed_gain_l = fallback, gain
         # One array for the per-wheel rows the (2n+1)-point broadcasts of f need.
-        rows = np.array([tan_l, rw, rw_den, fallback, mu_fz_half, cxl, cal, fallback_abs])
+        # Row 8 (1.0 where the wheel speed is known) is for the compiled model
+        # (planar_kernel.py), which takes all per-wheel constants as this one array.
+        rows = np.array([tan_l, rw, rw_den, fallback, mu_fz_half, cxl, cal, fallback_abs,
+                         [1.0 if k else 0.0 for k in known]])
+        self.rows = rows
         self.tan_d, self.rw, self.rw_den, self.slip_fallback = rows[0], rows[1], rows[2], rows[3]
         self.slip_fallback_abs = rows[7]
         self.mu_fz_half = rows[4]  # N, μ Fz / 2
@@ -184,7 +188,7 @@ class ModelInputs:
         # Offsets: the force sums, and R ω in the slip numerator (NaN where the wheel speed
         # is unknown; _dugoff_fy replaces those slips).
         self.f_offset = np.array([0.0] * 12 + [ax0, ay0, mz * inv_iz] + [0.0] * 9 + rw)
-        H = A[:, _H_COLS]
+        H = np.ascontiguousarray(A[:, _H_COLS])  # (fancy column selection gives F order)
         H[:, 3:] *= gain
         self.h_map = H
         self.h_offset = np.array([ax0, ay0, 0.0, 0.0, 0.0, 0.0, 0.0])
@@ -245,6 +249,7 @@ class PlanarModel:
         self._lat_r_k = v.cg_height * v.cg_to_front_axle / (v.track_rear * L)
         self.aero = 0.5 * v.air_density * v.drag_coefficient * v.frontal_area
         self._aero_m = self.aero / self.m
+        self.aero_m = self._aero_m  # 1/m of the drag factor, for the compiled model
         self.v_min = params.ukf.min_speed
         self.sigma_rel = params.ukf.relaxation_length
         self.freeze = params.ukf.force_freeze_speed
