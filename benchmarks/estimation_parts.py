@@ -70,7 +70,20 @@ PARTS: list[tuple[Any, str, str]] = [
     (bayes.BayesMu, "update", "    Bayes update"),
     (bayes.BayesMu, "update_rows", "    Bayes update (rows)"),  # the hot path since estperf4
     (cornering.CorneringStiffnessRls, "step", "  cornering RLS"),
+    (planar.PlanarModel, "wheel_slips_list", "  posterior wheel slips"),
 ]
+try:  # the compiled UKF and planar model (jit6ukf); older trees have only the numpy path
+    import ecu.estimation.planar_kernel as planar_kernel
+    import ecu.estimation.ukf_kernel as ukf_kernel
+    _K, _U = planar_kernel.PlanarKernels, ukf_kernel.CompiledUnscentedKalmanFilter
+    PARTS[3:3] = [(_K, "inputs", "  model inputs (kernel)")]
+    PARTS[5:5] = [(_U, "predict", "  ukf.predict (kernels)"), (_K, "f", "    model f (kernel)")]
+    PARTS[10:10] = [(_U, "measurement_points", "  ukf.measurement_points (kernels)"),
+                    (_K, "h", "    model h (kernel)"),
+                    (_U, "update_points", "  ukf.update_points (kernels)")]
+    PARTS.append((_K, "wheel_slips", "  posterior wheel slips (kernel)"))
+except ImportError:
+    pass
 
 
 def wrap(fn: Callable[..., Any], acc: list[int]) -> Callable[..., Any]:

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from ecu.estimation import load_estimation_params
 from ecu.estimation.planar import ModelInputs, PlanarModel
-from ecu.estimation.planar_kernel import measure, process
+from ecu.estimation.planar_kernel import PlanarKernels
 from ecu.estimation.ukf import UnscentedKalmanFilter, robust_cholesky
 from ecu.estimation.ukf_kernel import CompiledUnscentedKalmanFilter, robust_cholesky_into
 
@@ -41,20 +41,79 @@ def model() -> PlanarModel:
     return PlanarModel(load_estimation_params())
 
 
-def _inputs(model: PlanarModel, rng: np.random.Generator, vx: float,
-            unknown: int = 0) -> ModelInputs:
-    """Random but plausible inputs; `unknown` wheel speeds NaN (the fallback slip)."""
-    ax, ay = rng.uniform(-6.0, 6.0, 2)
+@pytest.fixture(scope="module")
+def kernels(model: PlanarModel) -> PlanarKernels:
+    return PlanarKernels(model)
+
+
+def _raw_inputs(model: PlanarModel, rng: np.random.Generator, vx: float, unknown: int = 0
+                ) -> dict[str, object]:
+    """Random but plausible inputs; `unknown` wheel speeds NaN (the fallback slip); loads
+    from specific forces up to 1.5 g, so a wheel can lift (Fz = 0)."""
+    ax, ay = rng.uniform(-6.0, 6.0), rng.uniform(-15.0, 15.0)
     fz = model.vertical_loads_list(float(ax), float(ay))
     omega = (vx / model.R * (1.0 + rng.uniform(-0.15, 0.15, 4))).tolist()
     for i in rng.choice(4, size=unknown, replace=False):
         omega[int(i)] = float("nan")
-    return model.inputs(
-        delta=float(rng.uniform(-0.2, 0.2)), delta_rear=float(rng.uniform(-0.01, 0.01)),
-        fx=rng.uniform(-3000.0, 3000.0, 4).tolist(), fz=fz,
-        mu=rng.uniform(0.2, 1.1, 4).tolist(), wheel_speed=omega,
-        c_alpha=model.cornering_stiffness_list(fz, 1.0, 1.0),
-        c_x=model.slip_stiffness_list(fz), slip_offset=model.zero_force_slip_list(fz))
+    return dict(delta=float(rng.uniform(-0.2, 0.2)), delta_rear=float(rng.uniform(-0.01, 0.01)),
+                fx=rng.uniform(-3000.0, 3000.0, 4).tolist(), fz=fz,
+                mu=rng.uniform(0.2, 1.1, 4).tolist(), wheel_speed=omega)
+
+
+def _inputs(model: PlanarModel, rng: np.random.Generator, vx: float,
+            unknown: int = 0) -> ModelInputs:
+    """The reference ModelInputs of `_raw_inputs` with the estimator's nominal stiffness."""
+    raw = _raw_inputs(model, rng, vx, unknown)
+    fz = raw["fz"]
+    return model.inputs(**raw, c_alpha=model.cornering_stiffness_list(fz, 1.0, 1.0),
+                        c_x=model.slip_stiffness_list(fz),
+                        slip_offset=model.zero_force_slip_list(fz))
+
+
+_ARRAYS = ("rows", "f_map", "f_offset", "h_map", "h_offset", "tan_d", "rw", "rw_den",
+           "slip_fallback", "slip_fallback_abs", "mu_fz_half", "c_x", "c_alpha")
+_LISTS = ("cos_l", "sin_l", "tan_l", "rw_l", "rw_den_l", "known_l", "slip_fallback_l",
+          "speed_gain_l", "fx_l", "fz_l", "mu_l", "wheel_speed_l")
+
+
+@pytest.mark.parametrize("unknown", [0, 2])
+def test_model_inputs_match_the_reference(model: PlanarModel, kernels: PlanarKernels,
+                                          unknown: int) -> None:
+    rng = np.random.default_rng(30 + unknown)
+    for _ in range(40):
+        raw = _raw_inputs(model, rng, float(rng.uniform(-5.0, 40.0)), unknown)
+        fz = raw["fz"]
+        ref = model.inputs(**raw, c_alpha=model.cornering_stiffness_list(fz, 1.0, 1.0),
+                           c_x=model.slip_stiffness_list(fz),
+                           slip_offset=model.zero_force_slip_list(fz))
+        got = kernels.inputs(**raw)
+        c_alpha = rng.uniform(1e4, 1e5, 4).tolist()
+        c_x = rng.uniform(0.0, 2e5, 4).tolist()  # < 1: the guarded division
+        c_x[0] = 0.5
+        offset = rng.uniform(-0.01, 0.01, 4).tolist()
+        ref2 = model.inputs(**raw, c_alpha=c_alpha, c_x=c_x, slip_offset=offset)
+        got2 = kernels.inputs_with(**raw, c_alpha=c_alpha, c_x=c_x, slip_offset=offset)
+        for r, g in ((ref, got), (ref2, got2)):
+            assert g.all_known == r.all_known and g.delta == r.delta
+            for name in _ARRAYS:
+                _close(getattr(g, name), getattr(r, name))
+                assert getattr(g, name).flags.c_contiguous or getattr(g, name).ndim == 1
+            for name in _LISTS:
+                _close(np.array(getattr(g, name), dtype=float),
+                       np.array(getattr(r, name), dtype=float))
+
+
+@pytest.mark.parametrize("vx", [25.0, 0.3, -4.0])  # 0.3: the u ≥ v_min guard
+def test_posterior_wheel_slips_match(model: PlanarModel, kernels: PlanarKernels,
+                                     vx: float) -> None:
+    rng = np.random.default_rng(int(vx * 10) % 97)
+    for _ in range(40):
+        inp = _inputs(model, rng, vx, unknown=int(rng.integers(0, 3)))
+        x = _points(rng, vx, 1)[0]
+        t_ref, s_ref = model.wheel_slips_list(float(x[0]), float(x[1]), float(x[2]), inp)
+        t, s = kernels.wheel_slips(float(x[0]), float(x[1]), float(x[2]), inp)
+        _close(np.array(t), np.array(t_ref))
+        _close(np.array(s), np.array(s_ref))
 
 
 def _points(rng: np.random.Generator, vx: float, k: int = 15) -> Array:
@@ -68,24 +127,25 @@ def _points(rng: np.random.Generator, vx: float, k: int = 15) -> Array:
 
 @pytest.mark.parametrize("vx", [25.0, 8.0, 0.6, -3.0])  # 0.6, -3: the u ≥ v_min guard
 @pytest.mark.parametrize("unknown", [0, 1, 4])
-def test_planar_f_and_h_match_the_numpy_model(model: PlanarModel, vx: float,
-                                              unknown: int) -> None:
+def test_planar_f_and_h_match_the_numpy_model(model: PlanarModel, kernels: PlanarKernels,
+                                              vx: float, unknown: int) -> None:
     rng = np.random.default_rng(int(10 * abs(vx)) + unknown)
     for _ in range(20):
         inp = _inputs(model, rng, vx, unknown)
         X = _points(rng, vx)
         dt = float(rng.uniform(0.005, 0.05))
-        _close(process(model, X, inp, dt), model.f(X, inp, dt))
-        _close(measure(model, X, inp), model.h(X, inp))
+        _close(kernels.f(X, inp, dt), model.f(X, inp, dt))
+        _close(kernels.h(X, inp), model.h(X, inp))
 
 
-def test_planar_f_keeps_non_finite_points_non_finite(model: PlanarModel) -> None:
+def test_planar_f_keeps_non_finite_points_non_finite(model: PlanarModel,
+                                                     kernels: PlanarKernels) -> None:
     rng = np.random.default_rng(5)
     inp = _inputs(model, rng, 20.0)
     X = _points(rng, 20.0)
     X[3, 4] = np.nan
     X[7, 0] = np.inf
-    ref, got = model.f(X, inp, 0.01), process(model, X, inp, 0.01)
+    ref, got = model.f(X, inp, 0.01), kernels.f(X, inp, 0.01)
     np.testing.assert_array_equal(np.isfinite(got), np.isfinite(ref))
     _close(got[np.isfinite(ref)], ref[np.isfinite(ref)])
 
@@ -114,14 +174,15 @@ def _same_state(ref: UnscentedKalmanFilter, got: UnscentedKalmanFilter,
     assert got.cholesky_repairs == ref.cholesky_repairs
 
 
-def test_sigma_points_and_time_update_match(model: PlanarModel) -> None:
+def test_sigma_points_and_time_update_match(model: PlanarModel,
+                                             kernels: PlanarKernels) -> None:
     rng = np.random.default_rng(11)
     for _ in range(30):
         ref, got = _pair(rng)
         inp = _inputs(model, rng, 15.0, unknown=int(rng.integers(0, 2)))
         Q = np.diag(rng.uniform(1e-4, 100.0, N))
         ref.predict(lambda X, inp=inp: model.f(X, inp, 0.01), Q)
-        got.predict(lambda X, inp=inp: process(model, X, inp, 0.01), Q)
+        got.predict(lambda X, inp=inp: kernels.f(X, inp, 0.01), Q)
         _same_state(ref, got)
         _close(got.sigma_points(got.x, got.P), ref.sigma_points(ref.x, ref.P))
 

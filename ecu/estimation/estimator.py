@@ -29,7 +29,7 @@ from ecu.estimation.friction import (
 from ecu.estimation.friction_data import FrictionModel
 from ecu.estimation.params import EstimationParams
 from ecu.estimation.planar import N_STATES, PlanarModel, S
-from ecu.estimation.planar_kernel import measure, process
+from ecu.estimation.planar_kernel import PlanarKernels
 from ecu.estimation.types import Estimates, EstimatorInputs, RejectCounters
 from ecu.estimation.ukf_kernel import CompiledUnscentedKalmanFilter
 
@@ -62,6 +62,9 @@ class Estimator:
     def __init__(self, params: EstimationParams, friction_model: FrictionModel) -> None:
         self.p = params
         self.model = PlanarModel(params)
+        # The compiled planar model (model inputs, f, h, posterior slips): the production
+        # path; PlanarModel's own methods are its reference (tests/test_est_kernel_ukf.py).
+        self.kernels = PlanarKernels(self.model)
         u = params.ukf
         self.Q = np.diag(np.array([u.process_noise_vx, u.process_noise_vy,
                                    u.process_noise_yaw_rate]
@@ -247,17 +250,15 @@ class Estimator:
         delta_f = self._delta + rs.roll_steer_front * roll
         delta_r = rs.roll_steer_rear * roll
         mu_f, mu_r = self.friction.mu_list[AXLES]
-        inputs = self.model.inputs(
-            delta=delta_f, delta_rear=delta_r, fx=fx, fz=fz, mu=[mu_f, mu_f, mu_r, mu_r],
-            wheel_speed=omega,
-            # Nominal stiffness, not the RLS estimate: the RLS sees the effective stiffness up
-            # to 0.4 g (already softened by saturation and load transfer) and feeding it back
-            # double-counts that nonlinearity (measured: β RMS 0.55° instead of 0.20°).
-            c_alpha=self.model.cornering_stiffness_list(fz, 1.0, 1.0),
-            c_x=self.model.slip_stiffness_list(fz),
-            # The wheel-speed model counts slip from the tyre's zero-force slip (PAC2002 SHx):
-            # without it a free-rolling wheel reads ~0.2 % fast and v_x +0.05 m/s at 90 km/h.
-            slip_offset=self.model.zero_force_slip_list(fz))
+        # `kernels.inputs` = model.inputs(..., c_alpha=model.cornering_stiffness_list(fz, 1,
+        # 1), c_x=model.slip_stiffness_list(fz), slip_offset=model.zero_force_slip_list(fz)):
+        # Nominal stiffness, not the RLS estimate: the RLS sees the effective stiffness up
+        # to 0.4 g (already softened by saturation and load transfer) and feeding it back
+        # double-counts that nonlinearity (measured: β RMS 0.55° instead of 0.20°).
+        # The wheel-speed model counts slip from the tyre's zero-force slip (PAC2002 SHx):
+        # without it a free-rolling wheel reads ~0.2 % fast and v_x +0.05 m/s at 90 km/h.
+        kernels = self.kernels
+        inputs = kernels.inputs(delta_f, delta_r, fx, fz, [mu_f, mu_f, mu_r, mu_r], omega)
 
         if self.ukf is None:
             known = [w for w, ok in zip(z[3:], mask[3:], strict=True) if ok]
@@ -277,12 +278,11 @@ class Estimator:
         if large != self._q_large:  # Q changes only with a wheel's class
             self._set_force_noise(large)
             self._q_large = large
-        model = self.model
-        ukf.predict(lambda X: process(model, X, inputs, dt), self.Q)
+        ukf.predict(lambda X: kernels.f(X, inputs, dt), self.Q)
 
         # Wheel-speed measurement: variance grows with the slip the wheel force needs, and a
         # wheel that visibly slips beyond the linear range is not a speed sensor this step.
-        chi, Z = ukf.measurement_points(lambda X: measure(model, X, inputs))
+        chi, Z = ukf.measurement_points(lambda X: kernels.h(X, inputs))
         pred = ukf.predicted_measurement(Z).tolist()
         vref = max(abs(float(ukf.x[_VX])), u.min_speed)
         slip_gate = u.wheel_slip_gate * vref
@@ -325,7 +325,7 @@ class Estimator:
 
         xl = ukf.x.tolist()
         vx = xl[_VX]
-        tan_a, slip = self.model.wheel_slips_list(vx, xl[_VY], xl[_YAW], inputs)
+        tan_a, slip = kernels.wheel_slips(vx, xl[_VY], xl[_YAW], inputs)
         moving = abs(vx) >= self.p.friction.speed_min
         pair = None
         if moving and mask[2]:

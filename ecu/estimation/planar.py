@@ -54,6 +54,10 @@ _NUM = slice(16, 20)  # u_i tan δ_i − w_i, numerator of tan α_i when u_i ≥
 _DEN = slice(20, 24)  # u_i + w_i tan δ_i, its denominator
 _SLIP_NUM = slice(24, 28)  # R ω_i − v_w,i, numerator of the slip ratio
 _N_MAP = 28
+# Rows of ModelInputs.rows, the per-wheel constants of one step as one (12, 4) array.
+(ROW_TAN_D, ROW_RW, ROW_RW_DEN, ROW_FALLBACK, ROW_MU_FZ_HALF, ROW_C_X, ROW_C_ALPHA,
+ ROW_FALLBACK_ABS, ROW_KNOWN, ROW_GAIN, ROW_COS_D, ROW_SIN_D) = range(12)
+N_ROWS = 12
 # The measurement map is a column selection of A: ax = ΣX/m (− drag), ay = ΣY/m, γ, and
 # R ω_i = gain_i v_w,i.
 _H_COLS = np.array([12, 13, _R, 8, 9, 10, 11])
@@ -108,7 +112,7 @@ class ModelInputs:
 
     Built once per step from sequences of four: the derived quantities are computed on
     Python floats (a numpy call on a 4-vector costs ~0.5-1 µs, the float arithmetic a few
-    tens of ns), packed into one (10, 4) array whose rows are the per-wheel constants of the
+    tens of ns), packed into one (12, 4) array whose rows are the per-wheel constants of the
     (2n+1)-point broadcasts, and into the affine maps of f and h."""
 
     def __init__(self, model: PlanarModel, delta: float, fx: Sequence[float] | Array,
@@ -118,8 +122,6 @@ class ModelInputs:
                  slip_offset: Sequence[float] | None = None) -> None:
         fxl, fzl, mul = _floats(fx), _floats(fz), _floats(mu)
         wsl, cal, cxl = _floats(wheel_speed), _floats(c_alpha), _floats(c_x)
-        self.delta = delta  # rad, front road-wheel angle
-        self.delta_rear = delta_rear  # rad, rear road-wheel angle (roll steer)
         cd, sd, td = math.cos(delta), math.sin(delta), math.tan(delta)
         cr, sr, tr = math.cos(delta_rear), math.sin(delta_rear), math.tan(delta_rear)
         cos_l, sin_l, tan_l = [cd, cd, cr, cr], [sd, sd, sr, sr], [td, td, tr, tr]
@@ -147,25 +149,10 @@ class ModelInputs:
             # Inverse of the slip definition: driving Rω = v/(1-s), braking Rω = v(1+s).
             gain.append(1.0 / (1.0 - s_lin) if s_lin >= 0.0 else 1.0 + s_lin)
             mu_fz_half.append(0.5 * m * (0.0 if z < 0.0 else z))
-        self.all_known = all(known)
-        # Python-float copies for the single-state path (wheel_slips) and for callers.
-        self.cos_l, self.sin_l, self.tan_l = cos_l, sin_l, tan_l
-        self.rw_l, self.rw_den_l, self.known_l = rw, rw_den, known
-        self.slip_fallback_l, self.speed_gain_l = fallback, gain
-        # One array for the per-wheel rows the (2n+1)-point broadcasts of f need.
-        # Row 8 (1.0 where the wheel speed is known) is for the compiled model
-        # (planar_kernel.py), which takes all per-wheel constants as this one array.
+        # One array for the per-wheel rows the (2n+1)-point broadcasts of f need (ROW_*);
+        # the compiled model (planar_kernel.py) takes all per-wheel constants as this array.
         rows = np.array([tan_l, rw, rw_den, fallback, mu_fz_half, cxl, cal, fallback_abs,
-                         [1.0 if k else 0.0 for k in known]])
-        self.rows = rows
-        self.tan_d, self.rw, self.rw_den, self.slip_fallback = rows[0], rows[1], rows[2], rows[3]
-        self.slip_fallback_abs = rows[7]
-        self.mu_fz_half = rows[4]  # N, μ Fz / 2
-        self.c_x = rows[5]  # N, longitudinal slip stiffness per wheel at its load
-        self.c_alpha = rows[6]  # N/rad, cornering stiffness per wheel at its load
-        # fx [N, wheel frame], fz [N], mu [1], wheel_speed [rad/s, NaN where unknown] as
-        # given; arrays of them only on demand (properties below), the hot path needs none.
-        self.fx_l, self.fz_l, self.mu_l, self.wheel_speed_l = fxl, fzl, mul, wsl
+                         [1.0 if k else 0.0 for k in known], gain, cos_l, sin_l])
 
         # Body-frame sums are affine in the lateral-force states:
         # [ΣX, ΣY, Mz] = const + Fy @ G, with Mz = Σ (x_i Y_i − y_i X_i), G row i =
@@ -183,15 +170,83 @@ class ModelInputs:
         # tan δ_r): one vector-matrix product with the model's basis builds it.
         A = np.dot(np.array([1.0, cd, sd, td, cr, sr, tr]), model.f_map_basis)
         A = A.reshape(N_STATES, _N_MAP)
-        self.f_map = A
         ax0, ay0 = sum_x * inv_m, sum_y * inv_m
         # Offsets: the force sums, and R ω in the slip numerator (NaN where the wheel speed
         # is unknown; _dugoff_fy replaces those slips).
-        self.f_offset = np.array([0.0] * 12 + [ax0, ay0, mz * inv_iz] + [0.0] * 9 + rw)
+        f_offset = np.array([0.0] * 12 + [ax0, ay0, mz * inv_iz] + [0.0] * 9 + rw)
         H = np.ascontiguousarray(A[:, _H_COLS])  # (fancy column selection gives F order)
         H[:, 3:] *= gain
-        self.h_map = H
-        self.h_offset = np.array([ax0, ay0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        self._set(delta, delta_rear, fxl, fzl, mul, wsl, rows, A, f_offset, H,
+                  np.array([ax0, ay0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+
+    @classmethod
+    def from_arrays(cls, delta: float, delta_rear: float, fx: list[float], fz: list[float],
+                    mu: list[float], wheel_speed: list[float], rows: Array, f_map: Array,
+                    f_offset: Array, h_map: Array, h_offset: Array) -> ModelInputs:
+        """The inputs from their derived arrays as the compiled builder makes them
+        (planar_kernel.PlanarKernels.inputs); the lists are kept, not copied."""
+        self = cls.__new__(cls)
+        self._set(delta, delta_rear, fx, fz, mu, wheel_speed, rows, f_map, f_offset, h_map,
+                  h_offset)
+        return self
+
+    def _set(self, delta: float, delta_rear: float, fxl: list[float], fzl: list[float],
+             mul: list[float], wsl: list[float], rows: Array, A: Array, f_offset: Array,
+             H: Array, h_offset: Array) -> None:
+        self.delta = delta  # rad, front road-wheel angle
+        self.delta_rear = delta_rear  # rad, rear road-wheel angle (roll steer)
+        # Python-float copies for the single-state path (wheel_slips) and for callers.
+        rl = rows.tolist()
+        self.tan_l, self.rw_l, self.rw_den_l = rl[ROW_TAN_D], rl[ROW_RW], rl[ROW_RW_DEN]
+        self.slip_fallback_l, self.speed_gain_l = rl[ROW_FALLBACK], rl[ROW_GAIN]
+        self.cos_l, self.sin_l = rl[ROW_COS_D], rl[ROW_SIN_D]
+        self.known_l = [k == 1.0 for k in rl[ROW_KNOWN]]
+        self.all_known = all(self.known_l)
+        self.rows = rows  # the per-wheel rows as views: properties below (the compiled
+        # path reads only `rows`, so it does not pay for eight views per step)
+        # fx [N, wheel frame], fz [N], mu [1], wheel_speed [rad/s, NaN where unknown] as
+        # given; arrays of them only on demand (properties below), the hot path needs none.
+        self.fx_l, self.fz_l, self.mu_l, self.wheel_speed_l = fxl, fzl, mul, wsl
+        self.f_map = A  # (7, 28): Y = X @ f_map + f_offset, columns _U ... _SLIP_NUM
+        self.f_offset = f_offset
+        self.h_map = H  # (7, 7): Z = X @ h_map + h_offset (+ the drag term of a_x)
+        self.h_offset = h_offset
+
+    @property
+    def tan_d(self) -> Array:
+        return self.rows[ROW_TAN_D]
+
+    @property
+    def rw(self) -> Array:
+        """m/s, R ω per wheel (NaN where the wheel speed is unknown)."""
+        return self.rows[ROW_RW]
+
+    @property
+    def rw_den(self) -> Array:
+        return self.rows[ROW_RW_DEN]
+
+    @property
+    def slip_fallback(self) -> Array:
+        return self.rows[ROW_FALLBACK]
+
+    @property
+    def slip_fallback_abs(self) -> Array:
+        return self.rows[ROW_FALLBACK_ABS]
+
+    @property
+    def mu_fz_half(self) -> Array:
+        """N, μ Fz / 2."""
+        return self.rows[ROW_MU_FZ_HALF]
+
+    @property
+    def c_x(self) -> Array:
+        """N, longitudinal slip stiffness per wheel at its load."""
+        return self.rows[ROW_C_X]
+
+    @property
+    def c_alpha(self) -> Array:
+        """N/rad, cornering stiffness per wheel at its load."""
+        return self.rows[ROW_C_ALPHA]
 
     @property
     def fx(self) -> Array:
