@@ -323,3 +323,21 @@ def test_non_positive_definite_covariance_is_repaired_alike(kind: str) -> None:
         _same_result(ref.update(z, lambda X, H=H: X @ H.T, np.eye(7)),
                      got.update(z, lambda X, H=H: X @ H.T, np.eye(7)))
         _same_state(ref, got)
+
+
+def test_every_kernel_is_compiled_at_import_and_cannot_compile_later() -> None:
+    # dbc.runtime.jit.kernel compiles the one explicit signature when the module is imported
+    # (or loads it from the cache); numba then disables compilation, so a call with other
+    # argument types raises TypeError instead of compiling in a 10 ms step.
+    from numba.core.registry import CPUDispatcher
+
+    import ecu.estimation.planar_kernel as pk
+    import ecu.estimation.ukf_kernel as uk
+
+    found = [d for mod in (pk, uk) for d in vars(mod).values() if isinstance(d, CPUDispatcher)]
+    assert len(found) >= 15
+    for d in found:
+        assert len(d.signatures) == 1, d.__name__
+        assert not d._can_compile, d.__name__
+    with pytest.raises(TypeError, match="No matching definition"):
+        uk.cholesky_into(np.eye(3, dtype=np.float32), np.zeros((3, 3), dtype=np.float32))

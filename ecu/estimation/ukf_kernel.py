@@ -376,4 +376,4 @@ class CompiledUnscentedKalmanFilter(UnscentedKalmanFilter):
             self._draw_chi = self._draw_dev = None
         else:
             self.cholesky_repairs += 1
-        return UpdateResult(nu[:k], S[:k, :k].copy(), nis, used)
+        return UpdateResult(nu[:k], S[:k, :k], nis, used)  # views of this call's arrays
