@@ -145,7 +145,9 @@ def test_planar_f_keeps_non_finite_points_non_finite(model: PlanarModel,
     X = _points(rng, 20.0)
     X[3, 4] = np.nan
     X[7, 0] = np.inf
-    ref, got = model.f(X, inp, 0.01), kernels.f(X, inp, 0.01)
+    with np.errstate(invalid="ignore"):  # the reference's NaN arithmetic warns
+        ref = model.f(X, inp, 0.01)
+    got = kernels.f(X, inp, 0.01)
     np.testing.assert_array_equal(np.isfinite(got), np.isfinite(ref))
     _close(got[np.isfinite(ref)], ref[np.isfinite(ref)])
 
@@ -285,7 +287,8 @@ def test_indefinite_innovation_covariance_takes_the_inverse_path() -> None:
         chi, Z = ref.measurement_points(lambda X, H=H: X @ H.T)
         got._draw_chi, got._draw_dev = chi, ref._draw_dev  # the update alone (see above)
         P_prior = ref.P
-        rs = [f.update_points(chi, Z, z, R) for f in (ref, got)]
+        with np.errstate(invalid="ignore"):  # the reference's sqrt of a negative S_jj
+            rs = [f.update_points(chi, Z, z, R) for f in (ref, got)]
         _same_result(rs[0], rs[1])
         _same_state(ref, got, P_prior)
         tested += 1
