@@ -5,7 +5,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 
-.PHONY: setup vcan-setup demo test lint typecheck pytest clean
+.PHONY: setup kernels vcan-setup demo test lint typecheck pytest clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -15,7 +15,13 @@ $(VENV)/.installed: pyproject.toml
 
 setup: $(VENV)/.installed
 
-demo: setup
+# The numba kernels (dbc/runtime/jit.py) compile when first imported (~20 s of CPU in a fresh
+# checkout) and are cached beside their modules: do it here, once, rather than inside the
+# first session's ECU start or the first test that starts one (about 1 s when current).
+kernels: setup
+	$(PY) -c "import ecu.estimation.estimator"
+
+demo: setup kernels
 	$(VENV)/bin/ddev-hil demo
 
 lint: setup
@@ -31,7 +37,7 @@ typecheck: setup
 vcan-setup: setup
 	bash tools/microvm_setup.sh $(VENV) || [ $$? -eq 3 ]
 
-pytest: setup vcan-setup
+pytest: setup kernels vcan-setup
 	$(PY) -m pytest -q
 
 test: lint typecheck pytest
