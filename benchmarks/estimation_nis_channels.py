@@ -96,14 +96,19 @@ def report(key: str, run: ClosedLoopRun, records: list[tuple[np.ndarray, np.ndar
                   f"{np.mean(q[w, 0]):.2f}")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", default=",".join(RUNS),
+def selected_runs(description: str, default: str) -> list[str]:
+    """The run keys of `--runs` (after printing the machine line every benchmark prints)."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--runs", default=default,
                     help=f"comma-separated subset of {', '.join(RUNS)}")
     args = ap.parse_args()
     print(f"machine: {platform.node()} {platform.processor() or platform.machine()}, "
           f"python {platform.python_version()} (virtual-time results, load-independent)")
-    for key in args.runs.split(","):
+    return str(args.runs).split(",")
+
+
+def main() -> None:
+    for key in selected_runs(__doc__.splitlines()[0], ",".join(RUNS)):
         scenario, duration, overrides = RUNS[key]
         with recorded_innovations() as records:
             run = run_closed_loop(scenario, duration, overrides)
