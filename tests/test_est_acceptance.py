@@ -128,19 +128,19 @@ def nis_band(dof: int, n_steps: int) -> tuple[float, float]:
     return chi2.ppf(0.025, dof) / n_steps, chi2.ppf(0.975, dof) / n_steps
 
 
-_NIS_AB05 = ("mean NIS 7.57 > 7.13 on accel-brake mu 0.5 (accel-brake mu 1.0: 7.05, inside): "
+_NIS_AB05 = ("mean NIS 7.55 > 7.13 on accel-brake mu 0.5 (accel-brake mu 1.0: 7.05, inside): "
              "the a_x channel (nu^2/S 2.0) carries the error of the F_x input, measured by "
              "benchmarks/estimation_fx_input_error.py: nu_ax m + the sum of the torque, brake "
              "and I_w omega-dot errors against the truth leaves exactly the IMU noise (70.7 N "
              "RMS vs m sigma_ax 70.6 N). While braking at the limit the rear wheels cycle "
              "(torque released, wheel spins up at ~100 rad/s^2, tyre force nearly constant) "
-             "and the 10 Hz filtered omega-dot lags that by ~15 ms: 396 N RMS of sum-F_x "
+             "and the 10 Hz filtered omega-dot lags that by ~16 ms: 396 N RMS of sum-F_x "
              "error, 73 of 209 a_x samples gated; the torque reports are 4 ms newer than "
              "the IMU sample (95 N). A per-wheel [omega, F_x] Kalman observer as the input (q 15 "
              "N, closed loop) took this run to 6.755 (band 6.742-7.231, no margin) and the "
-             "dry DLC's a_x to 1.04, but the dry DLC to 6.38 < 6.75: its a_y/gamma sit at "
-             "0.73/0.76 (the LARGE-class Q_Fy the sine with dwell needs): "
-             "docs/estimation.md, session 6")
+             "dry DLC's a_x to 1.04, but the dry DLC to 6.38 < 6.75 (its a_y/gamma sit at "
+             "0.73/0.76: the LARGE-class Q_Fy the sine with dwell needs) and the sine with "
+             "dwell at mu 0.5 to 6.28 deg > 5.60: docs/estimation.md, session 6")
 _NIS_XFAIL = {"accel-brake-mu0.5": _NIS_AB05}
 
 
