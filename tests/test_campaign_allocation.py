@@ -29,7 +29,9 @@ def test_cpu_timed_counts_cpu_not_waiting_and_restores_the_class() -> None:
         w = _Work()
         assert w.spin(0.02) == "spun" and w.sleep(0.05) == "slept"   # results pass through
     assert _Work.spin is spin and _Work.sleep is sleep
-    assert len(got) == 1 and 0.02e9 <= got[0] < 0.02e9 + 5e6          # >= the CPU it spun
+    # >= the CPU it spun; the upper margin is the spin's own overshoot, which a loaded VM
+    # stretches (26.6 ms measured once against a 25 ms limit: its CPU clock ticks coarsely).
+    assert len(got) == 1 and 0.02e9 <= got[0] < 0.04e9
     assert len(idle) == 1 and idle[0] < 5e6                           # 50 ms asleep: ~0 CPU
 
 
