@@ -119,3 +119,93 @@ def test_split_shares_tell_even_from_rear_only_drive() -> None:
                    [0.0, 0.0, 0.0, 0.0]])      # not driving: not counted
     even, rear = en.split_shares(tq)
     assert even == pytest.approx(1 / 3) and rear == pytest.approx(1 / 3)
+
+
+def test_read_columns_equals_read_csv_and_drops_a_torn_last_line(tmp_path) -> None:
+    """The item's column reader against the run-directory reader (tools.rundir.read_csv):
+    the same float values bit for bit on reprs that stress decimal rounding, the same rows
+    (a last line without newline, a killed writer's, dropped), one-line errors."""
+    from tools.rundir import read_csv
+
+    rng = np.random.default_rng(7)
+    vals = np.concatenate([rng.normal(0.0, 1e4, (200, 3)) * 10.0 ** rng.integers(-12, 12,
+                                                                                 (200, 3)),
+                           np.array([[0.1, -0.0, 5e-324], [1.7976931348623157e308, 2.0 / 3,
+                                                          123456789.123456789]])])
+    lines = ["a,b,c\n"] + [",".join(repr(float(x)) for x in row) + "\n" for row in vals]
+    p = tmp_path / "truth.csv"
+    p.write_text("".join(lines) + "1.5,2.5")  # torn last line
+    got = en.read_columns(p, ("c", "a"))
+    ref = read_csv(p)
+    assert len(got["a"]) == len(ref["a"]) == len(vals)
+    for n in ("a", "c"):
+        assert np.array_equal(got[n], np.asarray(ref[n], dtype=float))
+        assert np.array_equal(got[n], vals[:, "abc".index(n)])
+    with pytest.raises(en.EnergyError, match=r"truth\.csv: no column 'speed'"):
+        en.read_columns(p, ("a", "speed"))
+    p.write_text("a,b\n1.0,x\n")
+    with pytest.raises(en.EnergyError, match=r"truth\.csv: not a numeric CSV"):
+        en.read_columns(p, ("b",))
+
+
+_FAKE_POWER_W = {"eeta": 1000.0, "cta": 1100.0}  # battery power per allocation
+
+
+class _FakeContext:
+    """A CampaignContext whose sessions are synthetic truth.csv files: constant speed and a
+    constant battery power per allocation, so the item's numbers have closed forms."""
+
+    SPEED_MPS = 10.0
+
+    def __init__(self, out_dir, quick: bool = True) -> None:
+        from tools.campaign.base import CampaignContext
+
+        self.out_dir, self.quick, self.requests = out_dir, quick, []
+        self.plot_path = CampaignContext(out_dir, quick).plot_path
+
+    def say(self, _line: str) -> None:
+        pass
+
+    def session(self, name: str, scenario: str, **options):
+        from tools.campaign.base import SessionOutcome
+
+        self.requests.append((name, scenario, options))
+        run = self.out_dir / "runs" / name
+        run.mkdir(parents=True)
+        t = np.arange(0.0, en.QUICK_DURATION_S + 1e-9, 0.1)
+        cols = {c: np.zeros_like(t) for c in en.TRUTH_COLUMNS}
+        cols.update(t_s=t, vx_mps=np.full_like(t, self.SPEED_MPS),
+                    battery_power_w=np.full_like(t, _FAKE_POWER_W[options["allocation"]]))
+        for w in en.WHEELS:  # 20 N*m per motor at 100 rad/s: 2 kW of shaft power each
+            cols[f"motor_torque_{w}_nm"] += 20.0
+            cols[f"omega_{w}_radps"] += 100.0
+        header = ",".join(cols)
+        rows = np.column_stack(list(cols.values()))
+        np.savetxt(run / "truth.csv", rows, delimiter=",", header=header, comments="",
+                   fmt="%.17g")
+        return SessionOutcome(run, {})
+
+
+def test_item_on_synthetic_sessions_and_its_parts_ask_for_the_same_runs(tmp_path) -> None:
+    ctx = _FakeContext(tmp_path / "camp")
+    res = en.run(ctx)  # type: ignore[arg-type]
+    km = 10.0 * en.QUICK_DURATION_S / 1000.0
+    m = res.metrics
+    assert m["nedc_total_eeta_net"].value == pytest.approx(1000.0 * 120.0 / 3600.0, abs=1e-3)
+    assert m["nedc_total_cta_net_per_km"].value == pytest.approx(1100 * 120 / 3600 / km,
+                                                                 abs=1e-3)
+    assert m["wltc_total_saving"].value == pytest.approx(100.0 / 11.0, abs=1e-3)
+    assert m["nedc_total_eeta_drive_loss"].value == pytest.approx(
+        (1000.0 - 4 * 20.0 * 5.0 * 100.0) * 120.0 / 3600.0, abs=1e-3)  # i_g = 5
+    assert res.passed and [v.name for v in res.verdicts] == [
+        "EETA saves energy against CTA on NEDC"]
+    assert all((ctx.out_dir / p).is_file() for p in res.plots) and len(res.plots) == 2
+    # The part runner (parallel full form, assembled with --reuse) must request exactly
+    # the runs the item requests: same names, scenarios and options.
+    parts = _FakeContext(tmp_path / "parts")
+    en.run_part(parts, ("wltc",), ("cta",))  # type: ignore[arg-type]
+    en.run_part(parts, ("nedc",), ("eeta", "cta"))  # type: ignore[arg-type]
+    en.run_part(parts, ("wltc",), ("eeta",))  # type: ignore[arg-type]
+    assert sorted(parts.requests, key=str) == sorted(ctx.requests, key=str)
+    assert ctx.requests[0] == ("nedc_eeta", "nedc", {"allocation": "eeta",
+                                                     "duration_s": en.QUICK_DURATION_S})

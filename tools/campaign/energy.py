@@ -21,13 +21,22 @@ reported whatever it is.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
 from dbc.errors import HilError
-from tools.campaign.base import CampaignContext, CampaignItem, ItemResult, Metric, Verdict
+from tools.campaign.base import (
+    CampaignContext,
+    CampaignItem,
+    ItemResult,
+    Metric,
+    SessionOutcome,
+    Verdict,
+)
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -165,18 +174,57 @@ def split_shares(torques_nm: FloatArray, idle_nm: float = 0.01) -> tuple[float, 
     return float(even.mean()), float(rear.mean())
 
 
-def _truth_arrays(outcome: object, ratio: float
+#: The truth.csv columns the item uses (of ~50): reading only these is what keeps a full
+#: WLTC run's analysis at ~0.2 GB instead of ~3 GB of Python floats (read_csv reads all).
+TRUTH_COLUMNS = ("t_s", "battery_power_w", "vx_mps",
+                 *(f"motor_torque_{w}_nm" for w in WHEELS), *(f"omega_{w}_radps" for w in WHEELS))
+
+
+def _complete_lines(f: Iterable[str]) -> Iterator[str]:
+    """The lines of f, without a last line that lacks its newline (a killed writer), as
+    tools.rundir.read_csv drops it."""
+    prev: str | None = None
+    for line in f:
+        if prev is not None:
+            yield prev
+        prev = line
+    if prev is not None and prev.endswith("\n"):
+        yield prev
+
+
+def read_columns(path: Path, names: Sequence[str]) -> dict[str, FloatArray]:
+    """Some numeric columns of a run-directory CSV as float arrays.
+
+    The same values as tools.rundir.read_csv (numpy's parser rounds decimal strings
+    correctly, as float() does; tested equal), parsed in C: ~5x less CPU on truth.csv and
+    only the columns asked for in memory."""
+    try:
+        f = open(path, encoding="ascii", newline="")  # noqa: SIM115 (with f: below)
+    except OSError as exc:
+        raise EnergyError(f"{path}: cannot read: {exc.strerror}") from exc
+    with f:
+        header = f.readline().rstrip("\n").split(",")
+        missing = [n for n in names if n not in header]
+        if missing:
+            raise EnergyError(f"{path}: no column {missing[0]!r}")
+        idx = [header.index(n) for n in names]
+        try:
+            data = np.loadtxt(_complete_lines(f), delimiter=",", usecols=idx, ndmin=2,
+                              dtype=float)
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise EnergyError(f"{path}: not a numeric CSV: {exc}") from None
+    if data.shape[0] == 0:
+        data = np.empty((0, len(names)))
+    return {n: data[:, j].copy() for j, n in enumerate(names)}
+
+
+def _truth_arrays(outcome: SessionOutcome, ratio: float
                   ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """t, battery power, shaft power (n, 4), v_x and the motor torques (n, 4) [N·m]."""
-    tb = outcome.truth()  # type: ignore[attr-defined]
-
-    def col(name: str) -> FloatArray:
-        return np.asarray(tb[name], dtype=float)
-
-    shaft = np.stack([col(f"motor_torque_{w}_nm") * ratio * col(f"omega_{w}_radps")
-                      for w in WHEELS], axis=1)
-    torques = np.stack([col(f"motor_torque_{w}_nm") for w in WHEELS], axis=1)
-    return col("t_s"), col("battery_power_w"), shaft, col("vx_mps"), torques
+    tb = read_columns(outcome.out / "truth.csv", TRUTH_COLUMNS)
+    torques = np.stack([tb[f"motor_torque_{w}_nm"] for w in WHEELS], axis=1)
+    omega = np.stack([tb[f"omega_{w}_radps"] for w in WHEELS], axis=1)
+    return tb["t_s"], tb["battery_power_w"], torques * ratio * omega, tb["vx_mps"], torques
 
 
 def _phase_windows(cycle: str, t_end: float) -> list[tuple[str, float, float]]:
@@ -230,6 +278,15 @@ def _plots(ctx: CampaignContext, result: ItemResult,
         result.plots.append(path.relative_to(ctx.out_dir))
 
 
+def _session(ctx: CampaignContext, cycle: str, alloc: str) -> SessionOutcome:
+    """The item's one session for (cycle, allocation): the same name and options whether
+    `run` or `run_part` asks, so `--reuse` recognises a part's run."""
+    name = f"{cycle}_{alloc}"
+    ctx.say(f"energy: {name}")
+    opts = {"duration_s": QUICK_DURATION_S} if ctx.quick else {}
+    return ctx.session(name, cycle, allocation=alloc, **opts)
+
+
 def run(ctx: CampaignContext) -> ItemResult:
     from ecu.allocation.eeta import load_traction_table
     from plant.vehicle_params import load_vehicle_params
@@ -241,9 +298,7 @@ def run(ctx: CampaignContext) -> ItemResult:
     for cycle in PHASES:
         for alloc in ALLOCATIONS:
             name = f"{cycle}_{alloc}"
-            ctx.say(f"energy: {name}")
-            opts = {"duration_s": QUICK_DURATION_S} if ctx.quick else {}
-            out = ctx.session(name, cycle, allocation=alloc, **opts)
+            out = _session(ctx, cycle, alloc)
             result.runs.append(out.out.relative_to(ctx.out_dir))
             t, pb, shaft, vx, torques = _truth_arrays(out, ratio)
             motor_sum = torques.sum(axis=1)
@@ -300,3 +355,35 @@ def run(ctx: CampaignContext) -> ItemResult:
 
 
 ITEM = CampaignItem(KEY, TITLE, run)
+
+
+def run_part(ctx: CampaignContext, cycles: Sequence[str], allocations: Sequence[str]
+             ) -> list[Path]:
+    """Some of the item's sessions (same names and options as `run`), for running the four
+    full-form sessions (2 x 2980 s simulated) in parallel processes; `ddev-hil campaign
+    --only energy --reuse DIR...` then assembles the item from them without running them
+    again."""
+    return [_session(ctx, c, a).out for c in cycles for a in allocations]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import argparse
+
+    from tools.rundir import check_out_dir
+    p = argparse.ArgumentParser(prog="python -m tools.campaign.energy",
+                                description=run_part.__doc__)
+    p.add_argument("--out", type=Path, required=True, help="new or empty directory")
+    p.add_argument("--cycle", nargs="+", default=list(PHASES), choices=list(PHASES))
+    p.add_argument("--allocation", nargs="+", default=list(ALLOCATIONS),
+                   choices=list(ALLOCATIONS))
+    p.add_argument("--quick", action="store_true", help="the quick form's segment")
+    args = p.parse_args(argv)
+    check_out_dir(args.out)
+    args.out.mkdir(parents=True, exist_ok=True)
+    for out in run_part(CampaignContext(args.out, args.quick), args.cycle, args.allocation):
+        print(out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
