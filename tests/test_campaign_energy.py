@@ -2,6 +2,7 @@
 response to the zero-torque (inverter not gating) loss model."""
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -183,6 +184,8 @@ class _FakeContext:
         rows = np.column_stack(list(cols.values()))
         np.savetxt(run / "truth.csv", rows, delimiter=",", header=header, comments="",
                    fmt="%.17g")
+        (run / "summary.json").write_text(json.dumps(
+            {"status": "completed", "duration_s": en.QUICK_DURATION_S}))
         return SessionOutcome(run, {})
 
 
@@ -209,3 +212,19 @@ def test_item_on_synthetic_sessions_and_its_parts_ask_for_the_same_runs(tmp_path
     assert sorted(parts.requests, key=str) == sorted(ctx.requests, key=str)
     assert ctx.requests[0] == ("nedc_eeta", "nedc", {"allocation": "eeta",
                                                      "duration_s": en.QUICK_DURATION_S})
+
+
+def test_analyse_cli_reports_the_completed_runs_of_parts(tmp_path, capsys) -> None:
+    """`python -m tools.campaign.energy --analyse DIR...`: the NEDC pair of a part gives the
+    verdict and its numbers; a run that did not complete (the WLTC one here) is left out."""
+    parts = _FakeContext(tmp_path / "parts")
+    en.run_part(parts, ("nedc", "wltc"), ("eeta", "cta"))  # type: ignore[arg-type]
+    (parts.out_dir / "runs" / "wltc_cta" / "summary.json").write_text(
+        json.dumps({"status": "running"}))
+    assert en.main(["--analyse", str(parts.out_dir)]) == 0
+    out = capsys.readouterr().out
+    assert "verdict EETA saves energy against CTA on NEDC: PASS" in out
+    assert "nedc_total_saving = 9.091 %" in out and "wltc_total_saving" not in out
+    assert "wltc_total_eeta_net = 33.333 Wh" in out
+    with pytest.raises(en.EnergyError, match="no completed energy run"):
+        en.main(["--analyse", str(tmp_path)])

@@ -241,9 +241,8 @@ def cumulative_wh(t: FloatArray, p: FloatArray) -> FloatArray:
     return np.concatenate(([0.0], np.cumsum(steps))) / J_PER_WH
 
 
-def _plots(ctx: CampaignContext, result: ItemResult,
-           traces: dict[tuple[str, str], tuple[FloatArray, FloatArray, FloatArray]],
-           balances: dict[tuple[str, str, str], EnergyBalance]) -> None:
+def _plots(ctx: CampaignContext, result: ItemResult, traces: Traces, balances: Balances
+           ) -> None:
     import matplotlib
 
     matplotlib.use("Agg")  # no display: render to files only
@@ -287,19 +286,28 @@ def _session(ctx: CampaignContext, cycle: str, alloc: str) -> SessionOutcome:
     return ctx.session(name, cycle, allocation=alloc, **opts)
 
 
-def run(ctx: CampaignContext) -> ItemResult:
+Traces = dict[tuple[str, str], tuple[FloatArray, FloatArray, FloatArray]]
+Balances = dict[tuple[str, str, str], EnergyBalance]
+
+
+def analyse(outcomes: dict[tuple[str, str], SessionOutcome], base: Path, quick: bool
+            ) -> tuple[ItemResult, Traces, Balances]:
+    """The item's metrics and verdict from its (cycle, allocation) runs (run paths stored
+    relative to `base`); the verdict needs both NEDC runs, a cycle's savings both of its."""
     from ecu.allocation.eeta import load_traction_table
     from plant.vehicle_params import load_vehicle_params
 
     result = ItemResult(KEY, TITLE)
     ratio = load_vehicle_params().motor.reduction_ratio
-    balances: dict[tuple[str, str, str], EnergyBalance] = {}
-    traces: dict[tuple[str, str], tuple[FloatArray, FloatArray, FloatArray]] = {}
+    balances: Balances = {}
+    traces: Traces = {}
     for cycle in PHASES:
         for alloc in ALLOCATIONS:
             name = f"{cycle}_{alloc}"
-            out = _session(ctx, cycle, alloc)
-            result.runs.append(out.out.relative_to(ctx.out_dir))
+            out = outcomes.get((cycle, alloc))
+            if out is None:
+                continue
+            result.runs.append(out.out.relative_to(base))
             t, pb, shaft, vx, torques = _truth_arrays(out, ratio)
             motor_sum = torques.sum(axis=1)
             traces[(cycle, alloc)] = (t, pb, vx)
@@ -341,16 +349,23 @@ def run(ctx: CampaignContext) -> ItemResult:
                 round(saving_percent(c.net_j, e.net_j), 3), "%")
             result.metrics[f"{cycle}_{ph}_distance_mismatch"] = Metric(
                 round(abs(e.distance_m - c.distance_m), 2), "m")
-    e, c = balances[("nedc", "eeta", "total")], balances[("nedc", "cta", "total")]
-    s = saving_percent(c.net_j, e.net_j)
-    result.verdicts.append(Verdict(
-        "EETA saves energy against CTA on NEDC", e.net_j < c.net_j,
-        f"net {e.net_j / J_PER_WH:.2f} Wh (EETA) vs {c.net_j / J_PER_WH:.2f} Wh (CTA): "
-        f"{s:.2f} % saved over {e.distance_m / 1000:.3f} km"
-        + (f" (quick: first {QUICK_DURATION_S:.0f} s)" if ctx.quick else "")))
-    _plots(ctx, result, traces, balances)
+    e, c = balances.get(("nedc", "eeta", "total")), balances.get(("nedc", "cta", "total"))
+    if e is not None and c is not None:
+        s = saving_percent(c.net_j, e.net_j)
+        result.verdicts.append(Verdict(
+            "EETA saves energy against CTA on NEDC", e.net_j < c.net_j,
+            f"net {e.net_j / J_PER_WH:.2f} Wh (EETA) vs {c.net_j / J_PER_WH:.2f} Wh (CTA): "
+            f"{s:.2f} % saved over {e.distance_m / 1000:.3f} km"
+            + (f" (quick: first {QUICK_DURATION_S:.0f} s)" if quick else "")))
     result.notes.append("Battery energy is the DC-link power of the four inverters "
                         "(truth battery_power_w); see docs/energy.md for the loss model.")
+    return result, traces, balances
+
+
+def run(ctx: CampaignContext) -> ItemResult:
+    outcomes = {(c, a): _session(ctx, c, a) for c in PHASES for a in ALLOCATIONS}
+    result, traces, balances = analyse(outcomes, ctx.out_dir, ctx.quick)
+    _plots(ctx, result, traces, balances)
     return result
 
 
@@ -366,18 +381,55 @@ def run_part(ctx: CampaignContext, cycles: Sequence[str], allocations: Sequence[
     return [_session(ctx, c, a).out for c in cycles for a in allocations]
 
 
+def completed_runs(dirs: Sequence[Path]) -> dict[tuple[str, str], SessionOutcome]:
+    """The item's completed runs found in campaign or part directories (DIR/runs/NAME, the
+    first directory holding a completed NAME wins)."""
+    from tools.rundir import read_summary
+
+    found: dict[tuple[str, str], SessionOutcome] = {}
+    for d in dirs:
+        for cycle in PHASES:
+            for alloc in ALLOCATIONS:
+                run_dir = d.resolve() / "runs" / f"{cycle}_{alloc}"
+                if (cycle, alloc) in found or not (run_dir / "summary.json").is_file():
+                    continue
+                summary = read_summary(run_dir / "summary.json")
+                if summary.get("status") == "completed":
+                    found[(cycle, alloc)] = SessionOutcome(run_dir, summary)
+    return found
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     import argparse
 
     from tools.rundir import check_out_dir
     p = argparse.ArgumentParser(prog="python -m tools.campaign.energy",
                                 description=run_part.__doc__)
-    p.add_argument("--out", type=Path, required=True, help="new or empty directory")
+    p.add_argument("--out", type=Path, help="new or empty directory for the runs")
     p.add_argument("--cycle", nargs="+", default=list(PHASES), choices=list(PHASES))
     p.add_argument("--allocation", nargs="+", default=list(ALLOCATIONS),
                    choices=list(ALLOCATIONS))
     p.add_argument("--quick", action="store_true", help="the quick form's segment")
+    p.add_argument("--analyse", type=Path, nargs="+", metavar="DIR",
+                   help="instead of running: print the item's metrics and verdict from the "
+                        "completed runs in these directories (e.g. a part whose other "
+                        "cycle did not finish)")
     args = p.parse_args(argv)
+    if args.analyse:
+        found = completed_runs(args.analyse)
+        if not found:
+            raise EnergyError(f"{' '.join(map(str, args.analyse))}: no completed energy run")
+        quick = any(o.summary.get("duration_s") == QUICK_DURATION_S for o in found.values())
+        result, _, _ = analyse(found, Path("/"), quick)
+        for (cycle, alloc), o in found.items():
+            print(f"run {cycle}_{alloc}: {o.out} ({o.summary.get('duration_s')} s)")
+        for k, m in result.metrics.items():
+            print(f"{k} = {m.value} {m.unit}")
+        for v in result.verdicts:
+            print(f"verdict {v.name}: {'PASS' if v.passed else 'FAIL'} ({v.detail})")
+        return 0
+    if args.out is None:
+        p.error("--out is required (or --analyse DIR...)")
     check_out_dir(args.out)
     args.out.mkdir(parents=True, exist_ok=True)
     for out in run_part(CampaignContext(args.out, args.quick), args.cycle, args.allocation):
