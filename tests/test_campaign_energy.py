@@ -226,5 +226,6 @@ def test_analyse_cli_reports_the_completed_runs_of_parts(tmp_path, capsys) -> No
     assert "verdict EETA saves energy against CTA on NEDC: PASS" in out
     assert "nedc_total_saving = 9.091 %" in out and "wltc_total_saving" not in out
     assert "wltc_total_eeta_net = 33.333 Wh" in out
-    with pytest.raises(en.EnergyError, match="no completed energy run"):
-        en.main(["--analyse", str(tmp_path)])
+    assert en._cli(["--analyse", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith(f"error: {tmp_path}: no completed energy run") and "\n" not in err

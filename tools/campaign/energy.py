@@ -437,5 +437,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def _cli(argv: Sequence[str] | None = None) -> int:
+    """main with the one-line error of tools.cli (exit 2) for bad input."""
+    import sys
+    try:
+        return main(argv)
+    except HilError as exc:
+        print(f"python -m tools.campaign.energy: error: {exc}", file=sys.stderr)
+        return 2
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(_cli())
