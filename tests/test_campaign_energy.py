@@ -226,6 +226,15 @@ def test_analyse_cli_reports_the_completed_runs_of_parts(tmp_path, capsys) -> No
     assert "verdict EETA saves energy against CTA on NEDC: PASS" in out
     assert "nedc_total_saving = 9.091 %" in out and "wltc_total_saving" not in out
     assert "wltc_total_eeta_net = 33.333 Wh" in out
+    # --partial: the stopped run too, its cycle's pair cut at its last complete row
+    # (59.9 s: 1100 W * 59.9 s = 18.303 Wh for CTA).
+    truth = parts.out_dir / "runs" / "wltc_cta" / "truth.csv"
+    truth.write_text("".join(truth.read_text().splitlines(keepends=True)[:601]) + "60.0,1")
+    assert en.main(["--analyse", str(parts.out_dir), "--partial"]) == 0
+    out = capsys.readouterr().out
+    assert "wltc: cut at t = 59.900 s" in out and "nedc: cut at t = 120.000 s" in out
+    assert "wltc_total_saving = 9.091 %" in out and "wltc_total_cta_net = 18.303 Wh" in out
+    assert "[partial window: not the item's verdict]" in out
     assert en._cli(["--analyse", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.endswith(f"error: {tmp_path}: no completed energy run") and "\n" not in err

@@ -290,10 +290,11 @@ Traces = dict[tuple[str, str], tuple[FloatArray, FloatArray, FloatArray]]
 Balances = dict[tuple[str, str, str], EnergyBalance]
 
 
-def analyse(outcomes: dict[tuple[str, str], SessionOutcome], base: Path, quick: bool
-            ) -> tuple[ItemResult, Traces, Balances]:
+def analyse(outcomes: dict[tuple[str, str], SessionOutcome], base: Path, quick: bool,
+            until_s: dict[str, float] | None = None) -> tuple[ItemResult, Traces, Balances]:
     """The item's metrics and verdict from its (cycle, allocation) runs (run paths stored
-    relative to `base`); the verdict needs both NEDC runs, a cycle's savings both of its."""
+    relative to `base`); the verdict needs both NEDC runs, a cycle's savings both of its.
+    `until_s` cuts a cycle's runs at that time (runs stopped before their end)."""
     from ecu.allocation.eeta import load_traction_table
     from plant.vehicle_params import load_vehicle_params
 
@@ -309,6 +310,9 @@ def analyse(outcomes: dict[tuple[str, str], SessionOutcome], base: Path, quick: 
                 continue
             result.runs.append(out.out.relative_to(base))
             t, pb, shaft, vx, torques = _truth_arrays(out, ratio)
+            if until_s is not None and cycle in until_s:
+                keep = t <= until_s[cycle]
+                t, pb, shaft, vx, torques = t[keep], pb[keep], shaft[keep], vx[keep], torques[keep]
             motor_sum = torques.sum(axis=1)
             traces[(cycle, alloc)] = (t, pb, vx)
             # Who was in charge: the energy allocator's signature split, or something
@@ -381,9 +385,11 @@ def run_part(ctx: CampaignContext, cycles: Sequence[str], allocations: Sequence[
     return [_session(ctx, c, a).out for c in cycles for a in allocations]
 
 
-def completed_runs(dirs: Sequence[Path]) -> dict[tuple[str, str], SessionOutcome]:
+def completed_runs(dirs: Sequence[Path], partial: bool = False
+                   ) -> dict[tuple[str, str], SessionOutcome]:
     """The item's completed runs found in campaign or part directories (DIR/runs/NAME, the
-    first directory holding a completed NAME wins)."""
+    first directory holding a completed NAME wins); `partial`: runs stopped before their
+    end too."""
     from tools.rundir import read_summary
 
     found: dict[tuple[str, str], SessionOutcome] = {}
@@ -394,7 +400,7 @@ def completed_runs(dirs: Sequence[Path]) -> dict[tuple[str, str], SessionOutcome
                 if (cycle, alloc) in found or not (run_dir / "summary.json").is_file():
                     continue
                 summary = read_summary(run_dir / "summary.json")
-                if summary.get("status") == "completed":
+                if partial or summary.get("status") == "completed":
                     found[(cycle, alloc)] = SessionOutcome(run_dir, summary)
     return found
 
@@ -414,19 +420,32 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="instead of running: print the item's metrics and verdict from the "
                         "completed runs in these directories (e.g. a part whose other "
                         "cycle did not finish)")
+    p.add_argument("--partial", action="store_true",
+                   help="with --analyse: also runs stopped before their end, each cycle's "
+                        "pair cut at the earlier one's last truth row")
     args = p.parse_args(argv)
     if args.analyse:
-        found = completed_runs(args.analyse)
+        found = completed_runs(args.analyse, args.partial)
         if not found:
             raise EnergyError(f"{' '.join(map(str, args.analyse))}: no completed energy run")
         quick = any(o.summary.get("duration_s") == QUICK_DURATION_S for o in found.values())
-        result, _, _ = analyse(found, Path("/"), quick)
+        until = None
+        if args.partial:
+            ends: dict[str, float] = {}
+            for (cycle, _), o in found.items():
+                t_last = float(read_columns(o.out / "truth.csv", ("t_s",))["t_s"][-1])
+                ends[cycle] = min(ends.get(cycle, math.inf), t_last)
+            until = ends
+            for cycle, t_end in ends.items():
+                print(f"{cycle}: cut at t = {t_end:.3f} s")
+        result, _, _ = analyse(found, Path("/"), quick, until)
         for (cycle, alloc), o in found.items():
             print(f"run {cycle}_{alloc}: {o.out} ({o.summary.get('duration_s')} s)")
         for k, m in result.metrics.items():
             print(f"{k} = {m.value} {m.unit}")
         for v in result.verdicts:
-            print(f"verdict {v.name}: {'PASS' if v.passed else 'FAIL'} ({v.detail})")
+            cut = " [partial window: not the item's verdict]" if until else ""
+            print(f"verdict {v.name}: {'PASS' if v.passed else 'FAIL'} ({v.detail}){cut}")
         return 0
     if args.out is None:
         p.error("--out is required (or --analyse DIR...)")
