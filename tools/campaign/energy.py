@@ -21,13 +21,22 @@ reported whatever it is.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
 from dbc.errors import HilError
-from tools.campaign.base import CampaignContext, CampaignItem, ItemResult, Metric, Verdict
+from tools.campaign.base import (
+    CampaignContext,
+    CampaignItem,
+    ItemResult,
+    Metric,
+    SessionOutcome,
+    Verdict,
+)
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -165,18 +174,57 @@ def split_shares(torques_nm: FloatArray, idle_nm: float = 0.01) -> tuple[float, 
     return float(even.mean()), float(rear.mean())
 
 
-def _truth_arrays(outcome: object, ratio: float
+#: The truth.csv columns the item uses (of ~50): reading only these is what keeps a full
+#: WLTC run's analysis at ~0.2 GB instead of ~3 GB of Python floats (read_csv reads all).
+TRUTH_COLUMNS = ("t_s", "battery_power_w", "vx_mps",
+                 *(f"motor_torque_{w}_nm" for w in WHEELS), *(f"omega_{w}_radps" for w in WHEELS))
+
+
+def _complete_lines(f: Iterable[str]) -> Iterator[str]:
+    """The lines of f, without a last line that lacks its newline (a killed writer), as
+    tools.rundir.read_csv drops it."""
+    prev: str | None = None
+    for line in f:
+        if prev is not None:
+            yield prev
+        prev = line
+    if prev is not None and prev.endswith("\n"):
+        yield prev
+
+
+def read_columns(path: Path, names: Sequence[str]) -> dict[str, FloatArray]:
+    """Some numeric columns of a run-directory CSV as float arrays.
+
+    The same values as tools.rundir.read_csv (numpy's parser rounds decimal strings
+    correctly, as float() does; tested equal), parsed in C: ~5x less CPU on truth.csv and
+    only the columns asked for in memory."""
+    try:
+        f = open(path, encoding="ascii", newline="")  # noqa: SIM115 (with f: below)
+    except OSError as exc:
+        raise EnergyError(f"{path}: cannot read: {exc.strerror}") from exc
+    with f:
+        header = f.readline().rstrip("\n").split(",")
+        missing = [n for n in names if n not in header]
+        if missing:
+            raise EnergyError(f"{path}: no column {missing[0]!r}")
+        idx = [header.index(n) for n in names]
+        try:
+            data = np.loadtxt(_complete_lines(f), delimiter=",", usecols=idx, ndmin=2,
+                              dtype=float)
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise EnergyError(f"{path}: not a numeric CSV: {exc}") from None
+    if data.shape[0] == 0:
+        data = np.empty((0, len(names)))
+    return {n: data[:, j].copy() for j, n in enumerate(names)}
+
+
+def _truth_arrays(outcome: SessionOutcome, ratio: float
                   ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """t, battery power, shaft power (n, 4), v_x and the motor torques (n, 4) [N·m]."""
-    tb = outcome.truth()  # type: ignore[attr-defined]
-
-    def col(name: str) -> FloatArray:
-        return np.asarray(tb[name], dtype=float)
-
-    shaft = np.stack([col(f"motor_torque_{w}_nm") * ratio * col(f"omega_{w}_radps")
-                      for w in WHEELS], axis=1)
-    torques = np.stack([col(f"motor_torque_{w}_nm") for w in WHEELS], axis=1)
-    return col("t_s"), col("battery_power_w"), shaft, col("vx_mps"), torques
+    tb = read_columns(outcome.out / "truth.csv", TRUTH_COLUMNS)
+    torques = np.stack([tb[f"motor_torque_{w}_nm"] for w in WHEELS], axis=1)
+    omega = np.stack([tb[f"omega_{w}_radps"] for w in WHEELS], axis=1)
+    return tb["t_s"], tb["battery_power_w"], torques * ratio * omega, tb["vx_mps"], torques
 
 
 def _phase_windows(cycle: str, t_end: float) -> list[tuple[str, float, float]]:
@@ -193,9 +241,8 @@ def cumulative_wh(t: FloatArray, p: FloatArray) -> FloatArray:
     return np.concatenate(([0.0], np.cumsum(steps))) / J_PER_WH
 
 
-def _plots(ctx: CampaignContext, result: ItemResult,
-           traces: dict[tuple[str, str], tuple[FloatArray, FloatArray, FloatArray]],
-           balances: dict[tuple[str, str, str], EnergyBalance]) -> None:
+def _plots(ctx: CampaignContext, result: ItemResult, traces: Traces, balances: Balances
+           ) -> None:
     import matplotlib
 
     matplotlib.use("Agg")  # no display: render to files only
@@ -230,22 +277,42 @@ def _plots(ctx: CampaignContext, result: ItemResult,
         result.plots.append(path.relative_to(ctx.out_dir))
 
 
-def run(ctx: CampaignContext) -> ItemResult:
+def _session(ctx: CampaignContext, cycle: str, alloc: str) -> SessionOutcome:
+    """The item's one session for (cycle, allocation): the same name and options whether
+    `run` or `run_part` asks, so `--reuse` recognises a part's run."""
+    name = f"{cycle}_{alloc}"
+    ctx.say(f"energy: {name}")
+    opts = {"duration_s": QUICK_DURATION_S} if ctx.quick else {}
+    return ctx.session(name, cycle, allocation=alloc, **opts)
+
+
+Traces = dict[tuple[str, str], tuple[FloatArray, FloatArray, FloatArray]]
+Balances = dict[tuple[str, str, str], EnergyBalance]
+
+
+def analyse(outcomes: dict[tuple[str, str], SessionOutcome], base: Path, quick: bool,
+            until_s: dict[str, float] | None = None) -> tuple[ItemResult, Traces, Balances]:
+    """The item's metrics and verdict from its (cycle, allocation) runs (run paths stored
+    relative to `base`); the verdict needs both NEDC runs, a cycle's savings both of its.
+    `until_s` cuts a cycle's runs at that time (runs stopped before their end)."""
     from ecu.allocation.eeta import load_traction_table
     from plant.vehicle_params import load_vehicle_params
 
     result = ItemResult(KEY, TITLE)
     ratio = load_vehicle_params().motor.reduction_ratio
-    balances: dict[tuple[str, str, str], EnergyBalance] = {}
-    traces: dict[tuple[str, str], tuple[FloatArray, FloatArray, FloatArray]] = {}
+    balances: Balances = {}
+    traces: Traces = {}
     for cycle in PHASES:
         for alloc in ALLOCATIONS:
             name = f"{cycle}_{alloc}"
-            ctx.say(f"energy: {name}")
-            opts = {"duration_s": QUICK_DURATION_S} if ctx.quick else {}
-            out = ctx.session(name, cycle, allocation=alloc, **opts)
-            result.runs.append(out.out.relative_to(ctx.out_dir))
+            out = outcomes.get((cycle, alloc))
+            if out is None:
+                continue
+            result.runs.append(out.out.relative_to(base))
             t, pb, shaft, vx, torques = _truth_arrays(out, ratio)
+            if until_s is not None and cycle in until_s:
+                keep = t <= until_s[cycle]
+                t, pb, shaft, vx, torques = t[keep], pb[keep], shaft[keep], vx[keep], torques[keep]
             motor_sum = torques.sum(axis=1)
             traces[(cycle, alloc)] = (t, pb, vx)
             # Who was in charge: the energy allocator's signature split, or something
@@ -286,17 +353,118 @@ def run(ctx: CampaignContext) -> ItemResult:
                 round(saving_percent(c.net_j, e.net_j), 3), "%")
             result.metrics[f"{cycle}_{ph}_distance_mismatch"] = Metric(
                 round(abs(e.distance_m - c.distance_m), 2), "m")
-    e, c = balances[("nedc", "eeta", "total")], balances[("nedc", "cta", "total")]
-    s = saving_percent(c.net_j, e.net_j)
-    result.verdicts.append(Verdict(
-        "EETA saves energy against CTA on NEDC", e.net_j < c.net_j,
-        f"net {e.net_j / J_PER_WH:.2f} Wh (EETA) vs {c.net_j / J_PER_WH:.2f} Wh (CTA): "
-        f"{s:.2f} % saved over {e.distance_m / 1000:.3f} km"
-        + (f" (quick: first {QUICK_DURATION_S:.0f} s)" if ctx.quick else "")))
-    _plots(ctx, result, traces, balances)
+    e, c = balances.get(("nedc", "eeta", "total")), balances.get(("nedc", "cta", "total"))
+    if e is not None and c is not None:
+        s = saving_percent(c.net_j, e.net_j)
+        result.verdicts.append(Verdict(
+            "EETA saves energy against CTA on NEDC", e.net_j < c.net_j,
+            f"net {e.net_j / J_PER_WH:.2f} Wh (EETA) vs {c.net_j / J_PER_WH:.2f} Wh (CTA): "
+            f"{s:.2f} % saved over {e.distance_m / 1000:.3f} km"
+            + (f" (quick: first {QUICK_DURATION_S:.0f} s)" if quick else "")))
     result.notes.append("Battery energy is the DC-link power of the four inverters "
                         "(truth battery_power_w); see docs/energy.md for the loss model.")
+    return result, traces, balances
+
+
+def run(ctx: CampaignContext) -> ItemResult:
+    outcomes = {(c, a): _session(ctx, c, a) for c in PHASES for a in ALLOCATIONS}
+    result, traces, balances = analyse(outcomes, ctx.out_dir, ctx.quick)
+    _plots(ctx, result, traces, balances)
     return result
 
 
 ITEM = CampaignItem(KEY, TITLE, run)
+
+
+def run_part(ctx: CampaignContext, cycles: Sequence[str], allocations: Sequence[str]
+             ) -> list[Path]:
+    """Some of the item's sessions (same names and options as `run`), for running the four
+    full-form sessions (2 x 2980 s simulated) in parallel processes; `ddev-hil campaign
+    --only energy --reuse DIR...` then assembles the item from them without running them
+    again."""
+    return [_session(ctx, c, a).out for c in cycles for a in allocations]
+
+
+def completed_runs(dirs: Sequence[Path], partial: bool = False
+                   ) -> dict[tuple[str, str], SessionOutcome]:
+    """The item's completed runs found in campaign or part directories (DIR/runs/NAME, the
+    first directory holding a completed NAME wins); `partial`: runs stopped before their
+    end too."""
+    from tools.rundir import read_summary
+
+    found: dict[tuple[str, str], SessionOutcome] = {}
+    for d in dirs:
+        for cycle in PHASES:
+            for alloc in ALLOCATIONS:
+                run_dir = d.resolve() / "runs" / f"{cycle}_{alloc}"
+                if (cycle, alloc) in found or not (run_dir / "summary.json").is_file():
+                    continue
+                summary = read_summary(run_dir / "summary.json")
+                if partial or summary.get("status") == "completed":
+                    found[(cycle, alloc)] = SessionOutcome(run_dir, summary)
+    return found
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import argparse
+
+    from tools.rundir import check_out_dir
+    p = argparse.ArgumentParser(prog="python -m tools.campaign.energy",
+                                description=run_part.__doc__)
+    p.add_argument("--out", type=Path, help="new or empty directory for the runs")
+    p.add_argument("--cycle", nargs="+", default=list(PHASES), choices=list(PHASES))
+    p.add_argument("--allocation", nargs="+", default=list(ALLOCATIONS),
+                   choices=list(ALLOCATIONS))
+    p.add_argument("--quick", action="store_true", help="the quick form's segment")
+    p.add_argument("--analyse", type=Path, nargs="+", metavar="DIR",
+                   help="instead of running: print the item's metrics and verdict from the "
+                        "completed runs in these directories (e.g. a part whose other "
+                        "cycle did not finish)")
+    p.add_argument("--partial", action="store_true",
+                   help="with --analyse: also runs stopped before their end, each cycle's "
+                        "pair cut at the earlier one's last truth row")
+    args = p.parse_args(argv)
+    if args.analyse:
+        found = completed_runs(args.analyse, args.partial)
+        if not found:
+            raise EnergyError(f"{' '.join(map(str, args.analyse))}: no completed energy run")
+        quick = any(o.summary.get("duration_s") == QUICK_DURATION_S for o in found.values())
+        until = None
+        if args.partial:
+            ends: dict[str, float] = {}
+            for (cycle, _), o in found.items():
+                t_last = float(read_columns(o.out / "truth.csv", ("t_s",))["t_s"][-1])
+                ends[cycle] = min(ends.get(cycle, math.inf), t_last)
+            until = ends
+            for cycle, t_end in ends.items():
+                print(f"{cycle}: cut at t = {t_end:.3f} s")
+        result, _, _ = analyse(found, Path("/"), quick, until)
+        for (cycle, alloc), o in found.items():
+            print(f"run {cycle}_{alloc}: {o.out} ({o.summary.get('duration_s')} s)")
+        for k, m in result.metrics.items():
+            print(f"{k} = {m.value} {m.unit}")
+        for v in result.verdicts:
+            cut = " [partial window: not the item's verdict]" if until else ""
+            print(f"verdict {v.name}: {'PASS' if v.passed else 'FAIL'} ({v.detail}){cut}")
+        return 0
+    if args.out is None:
+        p.error("--out is required (or --analyse DIR...)")
+    check_out_dir(args.out)
+    args.out.mkdir(parents=True, exist_ok=True)
+    for out in run_part(CampaignContext(args.out, args.quick), args.cycle, args.allocation):
+        print(out)
+    return 0
+
+
+def _cli(argv: Sequence[str] | None = None) -> int:
+    """main with the one-line error of tools.cli (exit 2) for bad input."""
+    import sys
+    try:
+        return main(argv)
+    except HilError as exc:
+        print(f"python -m tools.campaign.energy: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(_cli())
