@@ -187,14 +187,12 @@ def test_exec_time_budgets_with_recorded_traffic(
 
 
 @pytest.mark.realtime
-@pytest.mark.xfail(strict=False, reason=(
-    "budget not met reliably (issue 7): with the sped-up estimator the 10 ms task's CPU p99 "
-    "is 2.0-2.3 ms against 2 ms (2258.8 us at load 3.5; passed in a full-suite run), so the "
-    "outcome depends on the box; the budget table stays as it is"))
 def test_exec_time_budgets_with_immc_kkt_on_recorded_traffic(
         recording: dict[int, list[can.Message]]) -> None:
     # The real controller: UKF + friction + cornering estimator, IMMC, KKT every 10 ms
     # (stability allocation held), on the same recorded traffic; the budget table as is.
+    # With the compiled estimator (session 6) the 10 ms task's CPU p99 is 566 us on a quiet
+    # box (2.0-2.3 ms before, when this was a non-strict xfail): 3.5x margin for a busy one.
     reps = 3
     fast_sorted, slow_sorted, node = min_cpu_times(
         recording, reps, lambda: build_controller("immc", "kkt"))
