@@ -122,33 +122,6 @@ def test_split_shares_tell_even_from_rear_only_drive() -> None:
     assert even == pytest.approx(1 / 3) and rear == pytest.approx(1 / 3)
 
 
-def test_read_columns_equals_read_csv_and_drops_a_torn_last_line(tmp_path) -> None:
-    """The item's column reader against the run-directory reader (tools.rundir.read_csv):
-    the same float values bit for bit on reprs that stress decimal rounding, the same rows
-    (a last line without newline, a killed writer's, dropped), one-line errors."""
-    from tools.rundir import read_csv
-
-    rng = np.random.default_rng(7)
-    vals = np.concatenate([rng.normal(0.0, 1e4, (200, 3)) * 10.0 ** rng.integers(-12, 12,
-                                                                                 (200, 3)),
-                           np.array([[0.1, -0.0, 5e-324], [1.7976931348623157e308, 2.0 / 3,
-                                                          123456789.123456789]])])
-    lines = ["a,b,c\n"] + [",".join(repr(float(x)) for x in row) + "\n" for row in vals]
-    p = tmp_path / "truth.csv"
-    p.write_text("".join(lines) + "1.5,2.5")  # torn last line
-    got = en.read_columns(p, ("c", "a"))
-    ref = read_csv(p)
-    assert len(got["a"]) == len(ref["a"]) == len(vals)
-    for n in ("a", "c"):
-        assert np.array_equal(got[n], np.asarray(ref[n], dtype=float))
-        assert np.array_equal(got[n], vals[:, "abc".index(n)])
-    with pytest.raises(en.EnergyError, match=r"truth\.csv: no column 'speed'"):
-        en.read_columns(p, ("a", "speed"))
-    p.write_text("a,b\n1.0,x\n")
-    with pytest.raises(en.EnergyError, match=r"truth\.csv: not a numeric CSV"):
-        en.read_columns(p, ("b",))
-
-
 _FAKE_POWER_W = {"eeta": 1000.0, "cta": 1100.0}  # battery power per allocation
 
 

@@ -23,7 +23,14 @@ from test_tools_synthetic import shared_run
 from dbc.runtime.stats import DurationStats
 from tools.cli import main
 from tools.commands.compare import comparison_table, difference
-from tools.report import PLOTS, Report, _hist_percentile, load_run, make_report
+from tools.report import (
+    PLOTS,
+    REPORT_TRUTH_COLUMNS,
+    Report,
+    _hist_percentile,
+    load_run,
+    make_report,
+)
 from tools.rundir import read_csv, read_summary
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -127,7 +134,12 @@ def test_large_tables_are_read_with_a_stride(tmp_path: Path) -> None:
     data = load_run(d, max_table_bytes=size // 3 - 1)  # just over 3x the limit -> stride 4
     assert data.thinned["truth.csv"] == 4
     full = read_csv(d / "truth.csv")
-    assert data.truth is not None and data.truth["t_s"] == full["t_s"][::4]
+    assert data.truth is not None
+    # the plots' columns only, as arrays, the same values and rows as read_csv's stride
+    assert set(data.truth.columns) == set(REPORT_TRUTH_COLUMNS) < set(full.columns)
+    for name in data.truth.columns:
+        assert (np.asarray(data.truth[name]).tobytes()
+                == np.asarray(full[name][::4], dtype=float).tobytes())
     assert "ecu.csv" not in data.thinned  # a small file is read whole
 
 

@@ -34,6 +34,7 @@ from tools.rundir import (
     check_out_dir,
     parse_candump_line,
     read_bus_log,
+    read_columns,
     read_csv,
     read_summary,
     validate_run_dir,
@@ -428,3 +429,44 @@ def test_errors_are_hil_errors_with_one_line(tmp_path: Path) -> None:
     (tmp_path / "summary.json").write_text("{ nope")
     with pytest.raises(RunDirError, match="invalid JSON at line 1"):
         read_summary(tmp_path)
+
+
+def test_read_columns_equals_read_csv_bit_for_bit_and_drops_a_torn_last_line(tmp_path) -> None:
+    """The column reader against read_csv (the oracle): the same float values bit for bit
+    on reprs that stress decimal rounding (subnormals, the largest double, 17 digits), the
+    same rows (a killed writer's last line without newline dropped), the same stride, and
+    one-line RunDirErrors naming the file and the column."""
+    import numpy as np
+
+    rng = np.random.default_rng(7)
+    vals = np.concatenate([rng.normal(0.0, 1e4, (200, 3)) * 10.0 ** rng.integers(-12, 12,
+                                                                                 (200, 3)),
+                           np.array([[0.1, -0.0, 5e-324], [1.7976931348623157e308, 2.0 / 3,
+                                                          123456789.123456789]])])
+    lines = ["a,b,c\n"] + [",".join(repr(float(x)) for x in row) + "\n" for row in vals]
+    p = tmp_path / "truth.csv"
+    p.write_text("".join(lines) + "1.5,2.5")  # torn last line
+    for every in (1, 3, 500):
+        got = read_columns(p, ("c", "a"), every)
+        ref = read_csv(p, every=every)
+        assert len(got["a"]) == len(ref["a"]) == len(vals[::every])
+        for n in ("a", "c"):
+            assert got[n].dtype == np.float64 and got[n].flags.c_contiguous
+            # bit for bit: the raw bytes, so -0.0 vs 0.0 would count as a difference
+            assert got[n].tobytes() == np.asarray(ref[n], dtype=float).tobytes()
+            assert got[n].tobytes() == vals[::every, "abc".index(n)].tobytes()
+    with pytest.raises(RunDirError, match=r"truth\.csv: no column 'speed'$"):
+        read_columns(p, ("a", "speed"))
+    with pytest.raises(RunDirError, match="every = 0"):
+        read_columns(p, ("a",), 0)
+    p.write_text("a,b\n")  # header only: empty columns, as read_csv gives
+    assert read_columns(p, ("a", "b"))["b"].shape == (0,)
+    p.write_text("a,b\n1.0,x\n")
+    with pytest.raises(RunDirError, match=r"truth\.csv: not a numeric CSV") as exc:
+        read_columns(p, ("b",))
+    assert "\n" not in str(exc.value)
+    p.write_text("a,b")  # a header torn before its newline
+    with pytest.raises(RunDirError, match=r"truth\.csv: empty \(no header\)"):
+        read_columns(p, ("a",))
+    with pytest.raises(RunDirError, match="cannot read"):
+        read_columns(tmp_path / "absent.csv", ("a",))

@@ -15,7 +15,7 @@ import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import matplotlib
 
@@ -37,6 +37,7 @@ from tools.rundir import (
     TRUTH_CSV,
     RunDirError,
     Table,
+    read_columns,
     read_csv,
     read_summary,
 )
@@ -105,7 +106,7 @@ def load_run(run_dir: str | os.PathLike[str], max_table_bytes: int = MAX_TABLE_B
             data.missing[name] = f"no {name} in the run directory"
             continue
         every = max(1, math.ceil(f.stat().st_size / max_table_bytes))
-        table = read_csv(f, text, every)
+        table = _read_truth(f, every) if attr == "truth" else read_csv(f, text, every)
         if every > 1:
             data.thinned[name] = every
         if len(table) == 0:
@@ -116,6 +117,25 @@ def load_run(run_dir: str | os.PathLike[str], max_table_bytes: int = MAX_TABLE_B
         raise RunDirError(f"run directory {p}: neither summary.json nor truth.csv; not a run "
                           "directory")
     return data
+
+
+#: The truth.csv columns the plots draw (of ~50): read as float arrays (tools.rundir.
+#: read_columns), not all of them as Python floats (~30x the memory a row).
+REPORT_TRUTH_COLUMNS: Final = ("t_s", "x_m", "y_m", "vx_mps", "vy_mps", "beta_rad",
+                               "yaw_rate_radps", *(f"motor_torque_{w}_nm" for w in WHEELS),
+                               *(f"mu_{w}" for w in WHEELS))
+
+
+def _read_truth(f: Path, every: int) -> Table:
+    """The plots' truth.csv columns, those the file has (a missing one makes its plot
+    "not available", as before), every `every`-th row as read_csv would keep it."""
+    with open(f, encoding="ascii", errors="replace") as fh:
+        header = fh.readline().rstrip("\n").split(",")
+    names = [n for n in REPORT_TRUTH_COLUMNS if n in header]
+    if not names:
+        return Table((), {})
+    columns = read_columns(f, names, every)
+    return Table(tuple(names), dict(columns))
 
 
 class NotAvailableError(Exception):

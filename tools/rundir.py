@@ -27,17 +27,22 @@ import os
 import re
 import tempfile
 import time
-from collections.abc import Iterator, Mapping, Sequence
+import warnings
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, Final
 
 import can
+import numpy as np
+import numpy.typing as npt
 
 from dbc.errors import HilError
 from dbc.network import Network, load
 from plant.vehicle import TRUTH_COLUMNS, WHEELS
+
+FloatArray = npt.NDArray[np.float64]
 
 
 class RunDirError(HilError):
@@ -323,16 +328,39 @@ class CsvWriter(_TextFile):
 
 @dataclass(frozen=True)
 class Table:
-    """A CSV read into columns: numbers as float lists, text columns as str lists."""
+    """A CSV read into columns: numbers as float lists, text columns as str lists (read_csv),
+    or float arrays (tools.report's truth, from read_columns)."""
 
     columns: tuple[str, ...]
-    data: dict[str, list[Any]]
+    data: dict[str, list[Any]] | dict[str, FloatArray]
 
     def __len__(self) -> int:
         return len(self.data[self.columns[0]]) if self.columns else 0
 
-    def __getitem__(self, name: str) -> list[Any]:
+    def __getitem__(self, name: str) -> list[Any] | FloatArray:
         return self.data[name]
+
+
+def _open_csv(path: str | os.PathLike[str], reader: str, every: int
+              ) -> tuple[Path, IO[str], list[str]]:
+    """(path, the file positioned after its header, the header's names) for the readers;
+    the file is closed again when this raises."""
+    if every < 1:
+        raise RunDirError(f"{reader}: every = {every} must be >= 1")
+    p = Path(path)
+    try:
+        f = open(p, encoding="ascii", newline="")  # noqa: SIM115 (returned open)
+    except OSError as exc:
+        raise RunDirError(f"{p}: cannot read: {exc.strerror}") from exc
+    try:
+        header = f.readline()
+    except UnicodeDecodeError as exc:
+        f.close()
+        raise RunDirError(f"{p}: not an ASCII CSV ({exc.reason})") from exc
+    if not header.endswith("\n"):
+        f.close()
+        raise RunDirError(f"{p}: empty (no header)")
+    return p, f, header.rstrip("\n").split(",")
 
 
 def read_csv(path: str | os.PathLike[str], text_columns: frozenset[str] = frozenset(),
@@ -341,19 +369,10 @@ def read_csv(path: str | os.PathLike[str], text_columns: frozenset[str] = frozen
 
     A last line without newline (a killed writer) is dropped.
     """
-    if every < 1:
-        raise RunDirError(f"read_csv: every = {every} must be >= 1")
-    p = Path(path)
-    try:
-        f = open(p, encoding="ascii", newline="")  # noqa: SIM115 (with f: below)
-    except OSError as exc:
-        raise RunDirError(f"{p}: cannot read: {exc.strerror}") from exc
+    p, f, header = _open_csv(path, "read_csv", every)
     with f:
         try:
-            header = f.readline()
-            if not header.endswith("\n"):
-                raise RunDirError(f"{p}: empty (no header)")
-            columns = tuple(header.rstrip("\n").split(","))
+            columns = tuple(header)
             data: dict[str, list[Any]] = {c: [] for c in columns}
             cols = [data[c] for c in columns]
             numeric = [c not in text_columns for c in columns]
@@ -424,6 +443,56 @@ def _is_float(cell: str) -> bool:
     except ValueError:
         return False
     return True
+
+
+def _complete_lines(f: Iterable[str]) -> Iterator[str]:
+    """The lines of f without a last line that lacks its newline (a killed writer), as
+    read_csv drops it."""
+    prev: str | None = None
+    for line in f:
+        if prev is not None:
+            yield prev
+        prev = line
+    if prev is not None and prev.endswith("\n"):
+        yield prev
+
+
+def read_columns(path: str | os.PathLike[str], names: Sequence[str], every: int = 1
+                 ) -> dict[str, FloatArray]:
+    """Some numeric columns of a run-directory CSV as float arrays, keeping every
+    `every`-th data row (1 = all); a last line without newline is dropped.
+
+    The same values as read_csv, bit for bit (numpy's C parser rounds decimal strings
+    correctly, as float() does; tested), at ~5x less CPU, and only the columns asked for in
+    memory: 8 bytes a value instead of a Python float in a list (~32 bytes), for a few of
+    truth.csv's ~50 columns. A 1800 s session's truth.csv (1.8 M rows) is what read_csv
+    cannot hold (~3 GB by count); this reads 7 columns of it in ~0.1 GB."""
+    p, f, header = _open_csv(path, "read_columns", every)
+    with f:
+        try:
+            missing = [n for n in names if n not in header]
+            if missing:
+                raise RunDirError(f"{p}: no column {missing[0]!r}")
+            idx = [header.index(n) for n in names]
+            lines: Iterable[str] = _complete_lines(f)
+            if every > 1:
+                lines = itertools.islice(lines, 0, None, every)
+            with warnings.catch_warnings():
+                # A header-only file (a run stopped before its first row) is empty columns
+                # here, as in read_csv, not a warning.
+                warnings.filterwarnings("ignore", "loadtxt: input contained no data",
+                                        UserWarning)
+                data = np.loadtxt(lines, delimiter=",", usecols=idx, ndmin=2, dtype=float,
+                                  comments=None)
+        except ValueError as exc:
+            # numpy's message names the row and column; one line, as HilError wants it.
+            msg = " ".join(str(exc).split())
+            raise RunDirError(f"{p}: not a numeric CSV: {msg}") from None
+        except UnicodeDecodeError as exc:
+            raise RunDirError(f"{p}: not an ASCII CSV ({exc.reason})") from exc
+    if data.shape[0] == 0:
+        data = np.empty((0, len(names)))
+    return {n: np.ascontiguousarray(data[:, j]) for j, n in enumerate(names)}
 
 
 # ---------------------------------------------------------------------------------------------

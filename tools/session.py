@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import can
 import numpy as np
@@ -34,7 +34,7 @@ from dbc.network import load
 from plant.faults import FaultSpec, parse_faults
 from plant.scenario import Scenario, load_scenario
 from tools.procs import Child, ChildFailedError, Supervisor
-from tools.rundir import RunWriter, check_out_dir, read_bus_log, read_csv
+from tools.rundir import RunWriter, check_out_dir, read_bus_log, read_columns
 from tools.runlog import bus_summary, ecu_rows, scenario_metrics, timing_entry
 
 DYC_CHOICES = ("off", "csmc", "asmc", "immc")
@@ -467,6 +467,23 @@ def write_targets(prep: Prepared, run: RunWriter) -> None:
             run.target_speed.write_row([float(t), float(trace.speed_mps(float(t)))])
 
 
+#: The truth.csv columns tools.runlog.scenario_metrics reads (of ~50).
+METRIC_TRUTH_COLUMNS: Final = ("t_s", "x_m", "y_m", "vx_mps", "ay_mps2", "beta_rad",
+                               "yaw_rate_radps")
+
+
+def truth_metrics(scenario: Scenario, truth_csv: Path
+                  ) -> tuple[dict[str, Any], dict[str, Any], int]:
+    """(metrics, verdicts, truth rows) of a run's truth.csv (tools.runlog.scenario_metrics).
+
+    Only the metrics' columns, as float arrays: all ~50 as Python floats (read_csv) would
+    be ~3 GB for a 1800 s session (docs/run.md "Memory")."""
+    columns = read_columns(truth_csv, METRIC_TRUTH_COLUMNS)
+    rows = len(columns["t_s"])
+    metrics, verdicts = scenario_metrics(scenario, columns if rows else {})
+    return metrics, verdicts, rows
+
+
 def finish(prep: Prepared, run: RunWriter, result: dict[str, Any],
            say: Callable[[str], None]) -> dict[str, Any]:
     """ecu.csv, metrics and summary.json from what the run left, then the report."""
@@ -481,12 +498,8 @@ def finish(prep: Prepared, run: RunWriter, result: dict[str, Any],
     write_targets(prep, run)
     run.truth.close()
     run.flush()
-    truth_table = read_csv(out / "truth.csv")
-    truth = ({name: np.asarray(truth_table[name], dtype=float)
-              for name in ("t_s", "x_m", "y_m", "vx_mps", "ay_mps2", "beta_rad",
-                           "yaw_rate_radps")} if len(truth_table) else {})
+    metrics, verdicts, truth_rows = truth_metrics(prep.scenario, out / "truth.csv")
     frames_stats, e2e, load_pct = bus_summary(frames, time_scale=prep.options.time_scale)
-    metrics, verdicts = scenario_metrics(prep.scenario, truth)
     completed = result["status"] == "completed"
     reason = None if completed else (
         "interrupted (Ctrl-C)" if result["status"] == "interrupted"
@@ -500,7 +513,7 @@ def finish(prep: Prepared, run: RunWriter, result: dict[str, Any],
         "bus": {"spec": prep.spec, "resolution": prep.spec_why, "load_percent": load_pct,
                 "iface": iface_of(prep.spec)},
         "frames": frames_stats, "e2e_errors": e2e, "metrics": metrics, "verdicts": verdicts,
-        "truth_rows": len(truth_table), "ecu_rows": run.ecu.rows,
+        "truth_rows": truth_rows, "ecu_rows": run.ecu.rows,
         "completed": completed, "incomplete": not completed,
         **result,
     }

@@ -21,7 +21,7 @@ reported whatever it is.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,6 +37,7 @@ from tools.campaign.base import (
     SessionOutcome,
     Verdict,
 )
+from tools.rundir import read_columns
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -175,47 +176,9 @@ def split_shares(torques_nm: FloatArray, idle_nm: float = 0.01) -> tuple[float, 
 
 
 #: The truth.csv columns the item uses (of ~50): reading only these is what keeps a full
-#: WLTC run's analysis at ~0.2 GB instead of ~3 GB of Python floats (read_csv reads all).
+#: WLTC run's analysis at ~0.2 GB instead of ~3 GB of Python floats (tools.rundir.read_columns).
 TRUTH_COLUMNS = ("t_s", "battery_power_w", "vx_mps",
                  *(f"motor_torque_{w}_nm" for w in WHEELS), *(f"omega_{w}_radps" for w in WHEELS))
-
-
-def _complete_lines(f: Iterable[str]) -> Iterator[str]:
-    """The lines of f, without a last line that lacks its newline (a killed writer), as
-    tools.rundir.read_csv drops it."""
-    prev: str | None = None
-    for line in f:
-        if prev is not None:
-            yield prev
-        prev = line
-    if prev is not None and prev.endswith("\n"):
-        yield prev
-
-
-def read_columns(path: Path, names: Sequence[str]) -> dict[str, FloatArray]:
-    """Some numeric columns of a run-directory CSV as float arrays.
-
-    The same values as tools.rundir.read_csv (numpy's parser rounds decimal strings
-    correctly, as float() does; tested equal), parsed in C: ~5x less CPU on truth.csv and
-    only the columns asked for in memory."""
-    try:
-        f = open(path, encoding="ascii", newline="")  # noqa: SIM115 (with f: below)
-    except OSError as exc:
-        raise EnergyError(f"{path}: cannot read: {exc.strerror}") from exc
-    with f:
-        header = f.readline().rstrip("\n").split(",")
-        missing = [n for n in names if n not in header]
-        if missing:
-            raise EnergyError(f"{path}: no column {missing[0]!r}")
-        idx = [header.index(n) for n in names]
-        try:
-            data = np.loadtxt(_complete_lines(f), delimiter=",", usecols=idx, ndmin=2,
-                              dtype=float)
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise EnergyError(f"{path}: not a numeric CSV: {exc}") from None
-    if data.shape[0] == 0:
-        data = np.empty((0, len(names)))
-    return {n: data[:, j].copy() for j, n in enumerate(names)}
 
 
 def _truth_arrays(outcome: SessionOutcome, ratio: float
