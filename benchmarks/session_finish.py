@@ -10,8 +10,9 @@ Parts, each in a fresh subprocess so its peak RSS is its own:
   metric columns as arrays);
 - `report`: `tools.report.make_report` (plots + report.html, into a scratch copy of the run
   directory's files, hard-linked);
-- `buslog`: the rest of the finish that reads the bus: `list(read_bus_log)` and
-  `bus_summary` (unchanged code, for scale).
+- `buslog`: the rest of the finish that reads the bus: the one streaming pass of
+  `tools.runlog.BusTally` over bus.log (a tree without it: `list(read_bus_log)`, then
+  `bus_summary`, as the finish did before).
 
 Printed per run directory, part and tree: CPU time (process, user + sys) and the peak RSS
 (VmHWM) minus the RSS after the imports, median and max over N runs, interleaved over the
@@ -80,9 +81,17 @@ def child(part: str, run_dir: Path) -> None:
             rep = make_report(copy)
             result = {"plots": len(rep.drawn)}
     elif part == "buslog":
-        frames = list(read_bus_log(run_dir / "bus.log"))
-        _, _, load_pct = bus_summary(frames)
-        result = {"frames": len(frames), "load_pct": load_pct}
+        from tools import runlog
+        if hasattr(runlog, "BusTally"):  # the finish's one streaming pass
+            tally = runlog.BusTally()
+            n = sum(1 for _ in tally.tap(read_bus_log(run_dir / "bus.log")))
+            stats, _, load_pct = tally.result()
+        else:  # the code before: the whole frame list, then the summary
+            frames = list(read_bus_log(run_dir / "bus.log"))
+            stats, _, load_pct = bus_summary(frames)
+            n = len(frames)
+        result = {"frames": n, "load_pct": load_pct,
+                  "sent": sum(v["sent"] for v in stats.values())}
     else:
         raise SystemExit(f"unknown part {part!r}")
     cpu = time.process_time() - c0

@@ -8,7 +8,8 @@ Pure functions over recorded data, shared by the lockstep and the real-time sess
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Iterator, Sequence
+from array import array
+from collections.abc import Iterable, Iterator
 from statistics import median
 from typing import Any
 
@@ -70,10 +71,103 @@ def ecu_rows(frames: Iterable[can.Message], t0_s: float, time_scale: float = 1.0
                *(cmd[f"TrqReq_{w}"] for w in WHEELS), mode]
 
 
-def bus_summary(frames: Sequence[can.Message], net: Network | None = None,
+class BusTally:
+    """The frames/E2E/bus-load figures of `bus_summary`, accumulated one frame at a time.
+
+    A session's finish streams bus.log through it (one pass, shared with `ecu_rows`) instead
+    of holding every frame: per frame it keeps one 8-byte timestamp (an `array('d')` per
+    message, for the measured periods) where a list of parsed `can.Message` objects cost
+    ~360 B, so an 1800 s session's finish no longer needs ~4 GB (docs/run.md "Memory")."""
+
+    def __init__(self, net: Network | None = None, time_scale: float = 1.0) -> None:
+        self.net = net if net is not None else load()
+        self.time_scale = time_scale
+        self._bitrate, self._data_bitrate = bitrates(self.net)
+        self._rx = Receiver(self.net)
+        self._times: dict[str, array[float]] = {}
+        self._usable: dict[str, int] = {}
+        self._errors: dict[str, dict[str, int]] = {}
+        self._busy_ns = 0
+        self._first_s: float | None = None
+        self._last_s = 0.0
+        self.frames = 0
+        # Per (ID, extended): (name, E2E receive state or None). Only the E2E verdict of a
+        # frame is counted here, so the state's check is run directly (what Receiver.decode
+        # does first) without unpacking the values nobody reads.
+        self._known: dict[tuple[int, bool], tuple[str, RxState | None]] = {
+            (info.frame_id, info.is_extended): (
+                info.name, self._rx.state(info.name) if info.e2e is not None else None)
+            for info in self.net}
+        self._durations: dict[tuple[int, bool, bool, bool, bool], int] = {}
+
+    def add(self, msg: can.Message) -> None:
+        """Count one frame of the log, in log order."""
+        if self._first_s is None:
+            self._first_s = msg.timestamp
+        self._last_s = msg.timestamp
+        self.frames += 1
+        entry = self._known.get((msg.arbitration_id, msg.is_extended_id))
+        if entry is None:
+            return
+        name, state = entry
+        ts = self._times.get(name)
+        if ts is None:
+            ts = self._times[name] = array("d")
+        ts.append(msg.timestamp)
+        shape = (len(msg.data), msg.is_extended_id, msg.is_fd, msg.bitrate_switch,
+                 msg.is_remote_frame)
+        ns = self._durations.get(shape)
+        if ns is None:
+            ns = self._durations[shape] = frame_duration_ns(msg, self._bitrate,
+                                                            self._data_bitrate)
+        self._busy_ns += ns
+        if state is None:
+            self._rx.decode(msg)  # unprotected: only its length check (DbcError) matters here
+            status = None
+        else:
+            status = state.check(msg.data, round(msg.timestamp * 1e9))
+        if status is None or status.usable:
+            self._usable[name] = self._usable.get(name, 0) + 1
+        else:
+            st = self._errors.setdefault(name, {})
+            st[status.name] = st.get(status.name, 0) + 1
+
+    def tap(self, frames: Iterable[can.Message]) -> Iterator[can.Message]:
+        """`frames` unchanged, each counted on the way through (for a one-pass finish)."""
+        for msg in frames:
+            self.add(msg)
+            yield msg
+
+    def result(self) -> tuple[dict[str, Any], dict[str, dict[str, int]], float | None]:
+        """(frames, e2e_errors, load_percent) of the frames added so far."""
+        span = (self._last_s - self._first_s
+                if self._first_s is not None and self.frames >= 2 else 0.0)
+        out: dict[str, Any] = {}
+        for info in self.net:
+            ts = np.frombuffer(self._times.get(info.name, array("d")), dtype=np.float64)
+            entry: dict[str, Any] = {"sent": len(ts),
+                                     "received": self._usable.get(info.name, 0)}
+            period_s = info.cycle_time_ns / 1e9 * self.time_scale
+            if len(ts) >= 2 and period_s > 0:
+                own_span = float(ts[-1] - ts[0])
+                entry["lost"] = max(0, round(own_span / period_s) + 1 - len(ts))
+                gaps = np.diff(ts)
+                entry["period_median_ms"] = round(float(median(gaps.tolist())) * 1e3, 4)
+                entry["period_max_ms"] = round(float(np.max(gaps)) * 1e3, 4)
+            else:
+                entry["lost"] = 0
+            entry["dbc_period_ms"] = info.cycle_time_ns / 1e6
+            out[info.name] = entry
+        load_pct = round(100.0 * self._busy_ns / (span * 1e9), 2) if span > 0 else None
+        if load_pct is not None:
+            load_pct = min(load_pct, 100.0)
+        return out, self._errors, load_pct
+
+
+def bus_summary(frames: Iterable[can.Message], net: Network | None = None,
                 time_scale: float = 1.0
                 ) -> tuple[dict[str, Any], dict[str, dict[str, int]], float | None]:
-    """(frames, e2e_errors, load_percent) for summary.json.
+    """(frames, e2e_errors, load_percent) for summary.json; `frames` may be a stream.
 
     frames[msg]: `sent` = frames of it on the bus, `received` = those a listener on the bus
     decoded with a usable E2E status, `lost` = frames its period (the DBC's x `time_scale`,
@@ -81,63 +175,10 @@ def bus_summary(frames: Sequence[can.Message], net: Network | None = None,
     appeared, plus the measured median and largest period.
     e2e_errors[msg]: E2E status -> count of the unusable ones. Load = sum of worst-case
     stuffed frame durations (dbc.timing) at the DBC bitrates over the recorded span."""
-    net = net if net is not None else load()
-    bitrate, data_bitrate = bitrates(net)
-    rx = Receiver(net)
-    times: dict[str, list[float]] = {}
-    usable: dict[str, int] = {}
-    errors: dict[str, dict[str, int]] = {}
-    busy_ns = 0
-    # Per (ID, extended): (name, E2E receive state or None). Only the E2E verdict of a frame
-    # is counted here, so the state's check is run directly (what Receiver.decode does
-    # first) without unpacking the values nobody reads.
-    known: dict[tuple[int, bool], tuple[str, RxState | None]] = {
-        (info.frame_id, info.is_extended): (
-            info.name, rx.state(info.name) if info.e2e is not None else None)
-        for info in net}
-    durations: dict[tuple[int, bool, bool, bool, bool], int] = {}
+    tally = BusTally(net, time_scale)
     for msg in frames:
-        entry = known.get((msg.arbitration_id, msg.is_extended_id))
-        if entry is None:
-            continue
-        name, state = entry
-        times.setdefault(name, []).append(msg.timestamp)
-        shape = (len(msg.data), msg.is_extended_id, msg.is_fd, msg.bitrate_switch,
-                 msg.is_remote_frame)
-        ns = durations.get(shape)
-        if ns is None:
-            ns = durations[shape] = frame_duration_ns(msg, bitrate, data_bitrate)
-        busy_ns += ns
-        if state is None:
-            rx.decode(msg)  # unprotected: only its length check (DbcError) matters here
-            status = None
-        else:
-            status = state.check(msg.data, round(msg.timestamp * 1e9))
-        if status is None or status.usable:
-            usable[name] = usable.get(name, 0) + 1
-        else:
-            st = errors.setdefault(name, {})
-            st[status.name] = st.get(status.name, 0) + 1
-    span = frames[-1].timestamp - frames[0].timestamp if len(frames) >= 2 else 0.0
-    out: dict[str, Any] = {}
-    for info in net:
-        ts = times.get(info.name, [])
-        entry: dict[str, Any] = {"sent": len(ts), "received": usable.get(info.name, 0)}
-        period_s = info.cycle_time_ns / 1e9 * time_scale
-        if len(ts) >= 2 and period_s > 0:
-            own_span = ts[-1] - ts[0]
-            entry["lost"] = max(0, round(own_span / period_s) + 1 - len(ts))
-            gaps = np.diff(np.asarray(ts))
-            entry["period_median_ms"] = round(float(median(gaps)) * 1e3, 4)
-            entry["period_max_ms"] = round(float(np.max(gaps)) * 1e3, 4)
-        else:
-            entry["lost"] = 0
-        entry["dbc_period_ms"] = info.cycle_time_ns / 1e6
-        out[info.name] = entry
-    load_pct = round(100.0 * busy_ns / (span * 1e9), 2) if span > 0 else None
-    if load_pct is not None:
-        load_pct = min(load_pct, 100.0)
-    return out, errors, load_pct
+        tally.add(msg)
+    return tally.result()
 
 
 def path_distance(px: np.ndarray, py: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -35,7 +35,7 @@ from plant.faults import FaultSpec, parse_faults
 from plant.scenario import Scenario, load_scenario
 from tools.procs import Child, ChildFailedError, Supervisor
 from tools.rundir import RunWriter, check_out_dir, read_bus_log, read_columns
-from tools.runlog import bus_summary, ecu_rows, scenario_metrics, timing_entry
+from tools.runlog import BusTally, ecu_rows, scenario_metrics, timing_entry
 
 DYC_CHOICES = ("off", "csmc", "asmc", "immc")
 ALLOC_CHOICES = ("kkt", "as", "eeta", "cta", "even")
@@ -490,16 +490,21 @@ def finish(prep: Prepared, run: RunWriter, result: dict[str, Any],
     out = prep.out
     k = prep.options.time_scale
     run.bus.flush()
-    frames = list(read_bus_log(out / "bus.log"))
+    # One streaming pass over bus.log: the tally counts every frame on its way to ecu_rows,
+    # so memory stays bounded however long the session was (docs/run.md "Memory").
+    tally = BusTally(time_scale=k)
+    frames = tally.tap(read_bus_log(out / "bus.log"))
     t0 = result.pop("t0_s")
     if t0 is not None:
         for row in ecu_rows(frames, float(t0), k):
             run.ecu.write_row(row)
+    for _ in frames:  # what ecu_rows left (all of it without t0): counted by the tally
+        pass
     write_targets(prep, run)
     run.truth.close()
     run.flush()
     metrics, verdicts, truth_rows = truth_metrics(prep.scenario, out / "truth.csv")
-    frames_stats, e2e, load_pct = bus_summary(frames, time_scale=prep.options.time_scale)
+    frames_stats, e2e, load_pct = tally.result()
     completed = result["status"] == "completed"
     reason = None if completed else (
         "interrupted (Ctrl-C)" if result["status"] == "interrupted"
