@@ -21,6 +21,7 @@ from dbc.e2e import RxState
 from dbc.errors import DbcError
 from dbc.network import Network, load
 from dbc.timing import frame_duration_ns
+from plant.paths import Course
 from plant.scenario import Scenario
 
 WHEELS = ("FL", "FR", "RL", "RR")
@@ -195,6 +196,23 @@ def path_distance(px: np.ndarray, py: np.ndarray, x: np.ndarray, y: np.ndarray) 
     return out
 
 
+def path_error_window(course: Course, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Which CG samples the path error is judged on: on a coned course from 10 m before the
+    first lane to 20 m after the last; on any course only while the car is between the
+    target path's ends (beyond its last point the driver has no target, and the distance to
+    the end point is not a tracking error: a run longer than its course would otherwise
+    report how far it drove past the end)."""
+    sel = np.ones(len(x), dtype=bool)
+    if course.lanes:
+        sel = (x >= course.lanes[0].x_start_m - 10.0) & (x <= course.lanes[-1].x_end_m + 20.0)
+    px, py = course.path.x_m, course.path.y_m
+    if len(px) >= 2:
+        before_start = (x - px[0]) * (px[1] - px[0]) + (y - py[0]) * (py[1] - py[0]) < 0.0
+        past_end = (x - px[-1]) * (px[-1] - px[-2]) + (y - py[-1]) * (py[-1] - py[-2]) > 0.0
+        sel &= ~(before_start | past_end)
+    return sel
+
+
 def _m(value: float | None, unit: str) -> dict[str, Any]:
     ok = value is not None and math.isfinite(value)
     return {"value": round(float(value), 4) if ok else None, "unit": unit}  # type: ignore[arg-type]
@@ -221,10 +239,7 @@ def scenario_metrics(scenario: Scenario, truth: dict[str, np.ndarray]
     metrics["final_speed_kmh"] = _m(float(truth["vx_mps"][-1]) * 3.6, "km/h")
     if scenario.steering == "path":
         course = scenario.course()
-        sel = np.ones(len(t), dtype=bool)
-        if course.lanes:
-            sel = ((x >= course.lanes[0].x_start_m - 10.0)
-                   & (x <= course.lanes[-1].x_end_m + 20.0))
+        sel = path_error_window(course, x, y)
         if np.any(sel):
             err = path_distance(np.asarray(course.path.x_m), np.asarray(course.path.y_m),
                                 x[sel], y[sel])

@@ -20,7 +20,7 @@ from ecu.control.reference import ReferenceModel
 from plant.scenario import load_scenario
 from tools.campaign.base import CampaignContext, Metric, SessionOutcome, Verdict
 from tools.rundir import read_bus_log
-from tools.runlog import path_distance
+from tools.runlog import path_distance, path_error_window
 
 WHEELS = ("fl", "fr", "rl", "rr")
 Arrays = dict[str, np.ndarray]
@@ -128,16 +128,14 @@ def axle_lateral_force(tr: Arrays) -> tuple[np.ndarray, np.ndarray]:
 
 
 def path_errors(o: SessionOutcome, tr: Arrays) -> tuple[np.ndarray, np.ndarray]:
-    """(x, distance to the target path) for the run's course (coned courses: from 10 m
-    before the first lane to 20 m after the last, as tools.runlog)."""
+    """(x, distance to the target path) for the run's course, on the samples
+    `tools.runlog.path_error_window` selects (as the session's own metric)."""
     sc = o.summary["scenario"]
     scenario = load_scenario(sc["name"], {k: repr(v) for k, v in sc["params"].items()
                                           if isinstance(v, int | float)})
     course = scenario.course()
     x, y = tr["x_m"], tr["y_m"]
-    sel = np.ones(len(x), dtype=bool)
-    if course.lanes:
-        sel = (x >= course.lanes[0].x_start_m - 10.0) & (x <= course.lanes[-1].x_end_m + 20.0)
+    sel = path_error_window(course, x, y)
     err = path_distance(np.asarray(course.path.x_m), np.asarray(course.path.y_m),
                         x[sel], y[sel])
     return x[sel], err

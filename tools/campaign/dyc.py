@@ -6,7 +6,7 @@ High-g: sine with dwell (FMVSS 126 shape, 0.7 Hz, 500 ms dwell), 180 deg, coasti
 80 km/h on mu = 0.5; full: also the ISO 3888-1 DLC at 80 km/h on mu = 0.5.
 "No control" is the ECU's baseline (DYC off, even split); the controllers run with KKT
 allocation. Worn / winter tyres (front and rear cornering stiffness x1.2 / x0.8, issue 5)
-need a plant knob: used when the scenario has a `*cornering_stiffness*` parameter.
+need a plant knob: the scenario parameter `tyre_cornering_scale` (x1.2 / x0.8 of 1.0).
 
 Metrics per run (algorithms.md 3.7): yaw-rate tracking error e = gamma - gamma_ref, RMS and
 peak, from the steer start, with gamma_ref the ECU's friction-bounded 2-DOF reference
@@ -59,9 +59,11 @@ def options(mode: str) -> dict[str, str]:
 
 
 def stiffness_knob() -> str | None:
-    """The plant's cornering-stiffness scenario parameter, if the plant has one."""
+    """The plant's cornering-stiffness scenario parameter, if the plant has one: a scale
+    (`tyre_cornering_scale`, plant/scenarios/_common.toml) or an absolute stiffness."""
     values = load_scenario(HIGH_G[0], {}).values
-    return next((k for k in values if "cornering_stiffness" in k), None)
+    return next((k for k in values if "cornering_scale" in k or "cornering_stiffness" in k),
+                None)
 
 
 def manoeuvres(quick: bool) -> list[tuple[str, str, float, tuple[str, ...], float]]:
