@@ -20,7 +20,7 @@ import argparse
 import contextlib
 import platform
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +31,7 @@ from est_closed_loop import ClosedLoopRun, run_closed_loop, score_states
 from test_est_acceptance import RUNS, nis_band
 
 from ecu.estimation import ukf as ukf_module
+from ecu.estimation import ukf_kernel
 from ecu.estimation.params import load_estimation_params
 from plant.vehicle_params import load_vehicle_params
 
@@ -41,25 +42,35 @@ WHEELS = ("fl", "fr", "rl", "rr")
 
 @contextlib.contextmanager
 def recorded_innovations() -> Iterator[list[tuple[np.ndarray, np.ndarray]]]:
-    """(ν, diag S) per update, NaN for components not used, while the context is open."""
+    """(ν, diag S) per update, NaN for components not used, while the context is open.
+
+    Wraps `update_points` of both the numpy reference and the compiled filter the estimator
+    runs on (`CompiledUnscentedKalmanFilter` overrides it, so wrapping the base class alone
+    records nothing)."""
     records: list[tuple[np.ndarray, np.ndarray]] = []
-    original = ukf_module.UnscentedKalmanFilter.update_points
+    classes = (ukf_module.UnscentedKalmanFilter, ukf_kernel.CompiledUnscentedKalmanFilter)
+    originals = [cls.__dict__["update_points"] for cls in classes]
 
-    def wrapped(self: ukf_module.UnscentedKalmanFilter, *args: object,
-                **kwargs: object) -> ukf_module.UpdateResult:
-        res = original(self, *args, **kwargs)  # type: ignore[arg-type]
-        nu, s = np.full(N_MEAS, np.nan), np.full(N_MEAS, np.nan)
-        idx = np.flatnonzero(res.used)
-        nu[idx] = res.innovation
-        s[idx] = np.diag(res.innovation_cov)
-        records.append((nu, s))
-        return res
+    def wrap(original: Callable[..., ukf_module.UpdateResult]
+             ) -> Callable[..., ukf_module.UpdateResult]:
+        def wrapped(self: ukf_module.UnscentedKalmanFilter, *args: object,
+                    **kwargs: object) -> ukf_module.UpdateResult:
+            res = original(self, *args, **kwargs)
+            nu, s = np.full(N_MEAS, np.nan), np.full(N_MEAS, np.nan)
+            idx = np.flatnonzero(res.used)
+            nu[idx] = res.innovation
+            s[idx] = np.diag(res.innovation_cov)
+            records.append((nu, s))
+            return res
+        return wrapped
 
-    ukf_module.UnscentedKalmanFilter.update_points = wrapped  # type: ignore[method-assign]
+    for cls, original in zip(classes, originals, strict=True):
+        cls.update_points = wrap(original)  # type: ignore[method-assign]
     try:
         yield records
     finally:
-        ukf_module.UnscentedKalmanFilter.update_points = original  # type: ignore[method-assign]
+        for cls, original in zip(classes, originals, strict=True):
+            cls.update_points = original  # type: ignore[method-assign]
 
 
 def report(key: str, run: ClosedLoopRun, records: list[tuple[np.ndarray, np.ndarray]]) -> None:
