@@ -27,6 +27,7 @@ from dbc.errors import ConfigError
 from dbc.paramfile import Spec, load_params
 
 PARAMS_FILE = Path(__file__).resolve().parent / "params" / "battery.toml"
+_isfinite = math.isfinite
 
 _SPECS = (
     Spec("ocv_empty", "V", 100.0, 1000.0),
@@ -88,8 +89,9 @@ class Battery:
 
     def current_for_power(self, power_w: float) -> tuple[float, float, bool]:
         """(current A, terminal voltage V, limited) for DC power `power_w` (> 0 discharge)."""
-        ocv = self.ocv_v
-        r = self.params.internal_resistance_ohm
+        p = self.params
+        ocv = p.ocv_empty_v + (p.ocv_full_v - p.ocv_empty_v) * self.soc  # ocv_v, inlined
+        r = p.internal_resistance_ohm
         disc = ocv * ocv - 4.0 * r * power_w
         if disc < 0.0:
             current = ocv / (2.0 * r)
@@ -100,13 +102,17 @@ class Battery:
 
     def step(self, power_w: float, dt_s: float) -> None:
         """Draw `power_w` (sum of the inverters' DC power) for `dt_s`."""
-        if not math.isfinite(power_w):
+        if not _isfinite(power_w):
             # Bad runtime data: keep the last operating point, count the sample.
             self.rejected_samples += 1
             return
         self.current_a, self.voltage_v, self.power_limited = self.current_for_power(power_w)
         charge_as = self.params.capacity_ah * 3600.0
-        self.soc = min(1.0, max(0.0, self.soc - self.current_a * dt_s / charge_as))
+        soc = self.soc - self.current_a * dt_s / charge_as
+        # min(1.0, max(0.0, soc)) written out as the builtins evaluate it (max(a, b) is b
+        # if b > a else a; min(a, b) is b if b < a else a): once per plant step.
+        soc = soc if soc > 0.0 else 0.0
+        self.soc = soc if soc < 1.0 else 1.0
 
     def discharge_limit_w(self) -> float:
         p = self.params

@@ -42,6 +42,10 @@ _SPEED_TOL = 1e-4
 #: The ADVISOR MC_PM25 least-squares loss fit (standards.md 7.1): k_c, k_i, k_w, C.
 MC_PM25_LOSS_FIT = (0.230, 3.63, 8.2e-6, 4.0)
 
+#: What `abs(T) > idle` gives for a scalar torque (a tuple: `isinstance` with a `bool |
+#: np.bool_` union built per call cost more than the loss arithmetic).
+_SCALAR_BOOL = (bool, np.bool_)
+
 
 @dataclass(frozen=True)
 class MotorParams:
@@ -88,16 +92,28 @@ class MotorModel:
 
     def loss_w(self, torque_nm: Any, speed_radps: Any) -> Any:
         """Power lost in motor and inverter at (T, ω) [W]; works on floats and arrays."""
+        if type(torque_nm) is float:  # the 1 ms inner loop (inverters, truth row)
+            return self.loss_scalar(torque_nm, speed_radps)
         p = self.params
         w = abs(speed_radps)
         spin = p.iron_loss * w + p.windage_loss * w * w * w + p.constant_loss
         gating = abs(torque_nm) > p.idle_torque
-        if isinstance(gating, bool | np.bool_):  # scalar torque: the 1 ms inner loop
+        if isinstance(gating, _SCALAR_BOOL):  # other scalar torques (int, numpy scalar)
             if gating:
                 return p.copper_loss * torque_nm * torque_nm + spin
             return p.idle_loss_factor * spin
         return np.where(gating, p.copper_loss * torque_nm * torque_nm + spin,
                         p.idle_loss_factor * spin)
+
+    def loss_scalar(self, torque_nm: float, speed_radps: float) -> float:
+        """`loss_w` for a float torque: the same expressions in the same order (so the same
+        floats), without the numpy type dispatch (an inverter calls it every 1 ms)."""
+        p = self.params
+        w = abs(speed_radps)
+        spin = p.iron_loss * w + p.windage_loss * w * w * w + p.constant_loss
+        if abs(torque_nm) > p.idle_torque:
+            return p.copper_loss * torque_nm * torque_nm + spin
+        return p.idle_loss_factor * spin
 
     def electrical_power_w(self, torque_nm: Any, speed_radps: Any) -> Any:
         """DC-link power drawn by the inverter [W]; negative while regenerating."""

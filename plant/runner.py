@@ -127,6 +127,10 @@ class PlantRunner:
         self.faults = combine_faults(scenario.faults, faults)
         self.tx_faults = FrameFaults(self.faults)
         self.rx_faults = FrameFaults(self.faults)
+        # Faults that switch node or sensor state (`_apply_faults`); the message faults
+        # act in the filters.
+        self._state_faults = tuple(f for f in self.faults
+                                   if f.kind not in ("drop", "delay", "corrupt"))
         self.counters = RunnerCounters()
         self._names = {(m.frame_id, m.is_extended): m.name for m in self.net.messages}
         cmd_id = self.net.message("ECU_TorqueCmd").frame_id
@@ -157,10 +161,12 @@ class PlantRunner:
         if self._t0_ns is None:
             self._t0_ns = now_ns
             self._phys_ns = now_ns
-        self._catch_up(now_ns)
+        if now_ns - self._phys_ns >= STEP_NS:  # a release was skipped (`_catch_up`)
+            self._catch_up(now_ns)
         t_s = (now_ns - self._t0_ns) * 1e-9
         self._receive(now_ns, t_s)
-        self._apply_faults(t_s)
+        if self._state_faults:
+            self._apply_faults(t_s)
         # Each group is sent as soon as it is built, most frequent first, so that the extra
         # work of a 10 ms instant does not shift the send times of the 5 ms and 1 ms frames
         # (a real node transmits independently of the others).
@@ -172,7 +178,7 @@ class PlantRunner:
         x = self.vehicle.x
         voltage = self.battery.voltage_v
         ig = self._ig
-        fl, fr, rl, rr = inverters = self.inverters
+        fl, fr, rl, rr = self.inverters
         demands = (fl.step(now_ns, STEP_S, x[_TM[0]], ig * x[_OMEGA[0]], voltage),
                    fr.step(now_ns, STEP_S, x[_TM[1]], ig * x[_OMEGA[1]], voltage),
                    rl.step(now_ns, STEP_S, x[_TM[2]], ig * x[_OMEGA[2]], voltage),
@@ -180,10 +186,12 @@ class PlantRunner:
         brakes = self.emb.step(now_ns)
         self._send(fl.fast_frames(now_ns) + fr.fast_frames(now_ns) + rl.fast_frames(now_ns)
                    + rr.fast_frames(now_ns), now_ns, t_s)
-        slow = [m for inv in inverters for m in inv.slow_frames(now_ns)]
-        slow.extend(self.emb.frames(now_ns, tuple(x[_TB])))
-        slow.extend(self.bms.frames(now_ns))
-        self._send(slow, now_ns, t_s)
+        # The 10 ms frames, in the same order: inverters, EMB, BMS (none in 9 ms of 10).
+        slow = (fl.slow_frames(now_ns) + fr.slow_frames(now_ns) + rl.slow_frames(now_ns)
+                + rr.slow_frames(now_ns) + self.emb.frames(now_ns, x[_TB])
+                + self.bms.frames(now_ns))
+        if slow:
+            self._send(slow, now_ns, t_s)
         self._inputs = PlantInputs(t_s, self._command.steering_wheel_angle_rad, demands,
                                    brakes)
         self._physics_step()
@@ -246,26 +254,35 @@ class PlantRunner:
         v = self.vehicle
         v.step(inputs, STEP_S)
         self._phys_ns += STEP_NS
-        self.battery.step(sum(inv.dc_power_w for inv in self.inverters), STEP_S)
+        fl, fr, rl, rr = self.inverters
+        # sum() of the four (not a+b+c+d: Python 3.12's sum of floats is compensated, so the
+        # same expression keeps the same bytes on every version).
+        self.battery.step(sum((fl.dc_power_w, fr.dc_power_w, rl.dc_power_w, rr.dc_power_w)),
+                          STEP_S)
         row = v.step_start_truth_row()
         self.last_truth = row
         if self.truth_sink is not None:
             self.truth_sink(row)
 
     def _receive(self, now_ns: int, t_s: float) -> None:
-        frames: list[can.Message] = self.rx_faults.release(now_ns)
+        rx = self.rx_faults
+        frames: list[can.Message] = rx.release(now_ns)
+        by_message = rx.by_message  # messages with a fault: the filter's fast exit inlined
         bus = self.bus
+        names = self._names
+        listeners = self._listeners
+        received = self.counters.frames_received
         while (msg := bus.recv(timeout=0)) is not None:
-            name = self._names.get((msg.arbitration_id, msg.is_extended_id))
-            if name is None or msg.arbitration_id not in self._listeners:
+            name = names.get((msg.arbitration_id, msg.is_extended_id))
+            if name is None or msg.arbitration_id not in listeners:
                 self.counters.frames_ignored += 1
                 continue
-            self.counters.frames_received[name] = self.counters.frames_received.get(name, 0) + 1
-            passed = self.rx_faults.filter(msg, name, now_ns, t_s)
+            received[name] = received.get(name, 0) + 1
+            passed = rx.filter(msg, name, now_ns, t_s) if by_message.get(name) else msg
             if passed is not None:
                 frames.append(passed)
         for msg in frames:
-            for listener in self._listeners.get(msg.arbitration_id, ()):
+            for listener in listeners.get(msg.arbitration_id, ()):
                 listener(msg, now_ns)
 
     def _apply_faults(self, t_s: float) -> None:
@@ -311,7 +328,7 @@ class PlantRunner:
         The whole group is filtered before the first frame is sent (the filter may hold
         frames back or corrupt them; the bus sees the group in order)."""
         names = self._names
-        if not filtered:
+        if not filtered and self.tx_faults.by_message:
             tx = self.tx_faults
             by_message = tx.by_message  # messages with a fault: the filter's fast exit inlined
             out: list[can.Message] = []

@@ -105,12 +105,32 @@ SensorReading = SensorSample
 class SensorChannel:
     """One measured quantity: truth + bias + noise (+ drift), quantised, clipped; or stuck."""
 
+    #: Standard-normal samples drawn from the generator at a time. numpy's
+    #: `rng.normal(0, σ)` is `0 + σ·z` with z the generator's next standard normal, and
+    #: `rng.standard_normal(n)` yields the same z's as n single draws, so `0.0 + σ * z` is
+    #: the same double (tests/test_sensors.py checks it against the one-draw-per-sample
+    #: stream); one numpy call per block instead of one per sample, and a changed σ does
+    #: not waste drawn samples.
+    NOISE_BLOCK = 256
+
     def __init__(self, name: str, spec: ChannelSpec, rng: np.random.Generator) -> None:
         self.name = name
         self.spec = spec
-        self._rng = rng
+        self._rng = rng  # owned by the channel: it draws ahead of use (NOISE_BLOCK)
         self.fault: Fault | None = None
         self._last: float | None = None
+        self._z: list[float] = []
+        self._z_next = 0
+
+    def _noise(self, sigma: float) -> float:
+        """The next N(0, σ) sample of this channel's stream."""
+        i = self._z_next
+        z = self._z
+        if i >= len(z):
+            z = self._z = self._rng.standard_normal(self.NOISE_BLOCK).tolist()
+            i = 0
+        self._z_next = i + 1
+        return 0.0 + sigma * z[i]
 
     def inject(self, fault: Fault | None) -> None:
         """Schedule a fault (None clears it); it acts from `fault.start_s` on."""
@@ -121,7 +141,7 @@ class SensorChannel:
             raise ValueError(f"sensor {self.name}: truth {truth!r} is not finite")
         spec = self.spec
         # Draw every sample, even when stuck, so the noise stream does not depend on faults.
-        noise = float(self._rng.normal(0.0, spec.sigma)) if spec.sigma > 0.0 else 0.0
+        noise = self._noise(spec.sigma) if spec.sigma > 0.0 else 0.0
         fault = self.fault
         active = fault is not None and t_s >= fault.start_s
         if active and fault is not None and fault.kind == "stuck" and self._last is not None:
@@ -157,8 +177,11 @@ class SensorSuite:
 
     def measure(self, truth: SensorTruth, t_s: float) -> SensorReading:
         ch = self.channels
-        wheels = tuple(ch[name].measure(float(w), t_s)
-                       for name, w in zip(WHEEL_CHANNELS, truth.wheel_speed_radps, strict=True))
+        fl, fr, rl, rr = truth.wheel_speed_radps  # four, in wheel order (wheels first)
+        wheels = (ch["wheel_speed_fl"].measure(float(fl), t_s),
+                  ch["wheel_speed_fr"].measure(float(fr), t_s),
+                  ch["wheel_speed_rl"].measure(float(rl), t_s),
+                  ch["wheel_speed_rr"].measure(float(rr), t_s))
         return SensorReading(
             ax_mps2=ch["ax"].measure(truth.ax_mps2, t_s),
             ay_mps2=ch["ay"].measure(truth.ay_mps2, t_s),
@@ -166,7 +189,7 @@ class SensorSuite:
             steering_wheel_angle_rad=ch["steering"].measure(truth.steering_wheel_angle_rad, t_s),
             accelerator=ch["accelerator"].measure(truth.accelerator, t_s),
             brake=ch["brake"].measure(truth.brake, t_s),
-            wheel_speed_radps=(wheels[0], wheels[1], wheels[2], wheels[3]),
+            wheel_speed_radps=wheels,
         )
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 
 from dbc.network import Network
 
@@ -58,3 +59,35 @@ class Saturator:
             values[name] = clamped
             self.clamped[name] = self.clamped.get(name, 0) + 1
         return values
+
+    def builder(self, names: Sequence[str]) -> Callable[..., dict[str, float]]:
+        """A function of len(names) positional values returning `self({name: value...})`.
+
+        The common case (every value inside its range) is one generated chained comparison
+        per value against the ranges written in as literals, and the dict built once;
+        anything else (out of range, NaN) goes through `__call__`, which clamps and counts
+        exactly as before. A status frame is built every 1-10 ms, and the loop over the
+        dict items with a range lookup each was most of its cost."""
+        ranges = self._ranges
+        missing = [n for n in names if n not in ranges]
+        if missing or len(set(names)) != len(names):
+            raise ValueError(f"{self.message}: signals {missing or list(names)} have no DBC "
+                             "range or repeat")
+        env: dict[str, object] = {"_saturate": self}
+        args = [f"v{i}" for i in range(len(names))]
+        checks = []
+        for i, name in enumerate(names):
+            lo, hi = ranges[name]
+            env[f"_lo{i}"], env[f"_hi{i}"] = lo, hi
+            # repr() of a finite float reads back as the same double.
+            lo_s = repr(lo) if math.isfinite(lo) else f"_lo{i}"
+            hi_s = repr(hi) if math.isfinite(hi) else f"_hi{i}"
+            checks.append(f"{lo_s} <= v{i} <= {hi_s}")
+        body = "{" + ", ".join(f"{n!r}: v{i}" for i, n in enumerate(names)) + "}"
+        src = (f"def build({', '.join(args)}):\n"
+               f"    if {' and '.join(checks) or 'True'}:\n"
+               f"        return {body}\n"
+               f"    return _saturate({body})\n")
+        exec(compile(src, f"<saturate {self.message}>", "exec"), env)
+        build: Callable[..., dict[str, float]] = env["build"]  # type: ignore[assignment]
+        return build

@@ -57,6 +57,17 @@ class InverterFault(IntEnum):
     HARDWARE = 7
 
 
+# The members as module constants for the per-step code (a global lookup instead of a global
+# plus a class attribute through the enum's metaclass, 4-8 times per inverter and ms).
+_INIT = InverterState.INIT
+_READY = InverterState.READY
+_RUN = InverterState.RUN
+_FAULT = InverterState.FAULT
+_SAFE = InverterState.SAFE
+_INF = math.inf
+_isfinite = math.isfinite
+
+
 PARAMS_FILE = Path(__file__).resolve().parents[1] / "params" / "inverter.toml"
 
 _SPECS = (
@@ -159,6 +170,7 @@ class InverterLogic:
             self.motor_temp_c = self.params.ambient_temp_c
         if math.isnan(self.inverter_temp_c):
             self.inverter_temp_c = self.params.ambient_temp_c
+        self._constants = _Constants(self.params)
 
     @property
     def timeout_ns(self) -> int:
@@ -180,36 +192,39 @@ class InverterLogic:
 
     def on_command(self, now_ns: int, torque_nm: float, enable: bool, e2e_ok: bool) -> None:
         """A torque-command frame arrived; `e2e_ok` is the codec's end-to-end verdict."""
-        if not e2e_ok or not math.isfinite(torque_nm):
+        if not e2e_ok or not _isfinite(torque_nm):
             self.counters.frames_rejected_e2e += 1
             self._good_streak = 0
             return
-        late = self._last_good_ns is not None and now_ns - self._last_good_ns > self.timeout_ns
+        last = self._last_good_ns
+        late = (last is not None
+                and now_ns - last > self.params.cmd_timeout_cycles * self.cmd_period_ns)
         self._last_good_ns = now_ns
         self._good_streak += 1
+        state = self.state
         if late:
             # The timeout expired before this frame came: it is stale, whatever its E2E says.
             self.counters.frames_late += 1
-            if self.state is InverterState.RUN:
+            if state is _RUN:
                 self._enter_safe()
             self._good_streak = 1
             return
         self.counters.frames_ok += 1
         self._request_nm = torque_nm
-        if self.state is InverterState.READY:
+        if state is _READY:
             if not enable:
                 self._armed = True
             elif self._armed:
-                self.state = InverterState.RUN
-        elif self.state is InverterState.SAFE:
+                self.state = _RUN
+        elif state is _SAFE:
             if not enable:
                 self._armed = True
             elif self._armed and self._good_streak >= self.params.recovery_good_frames:
-                self.state = InverterState.RUN
+                self.state = _RUN
                 self.fault = InverterFault.NONE
                 self.counters.recoveries += 1
-        elif self.state is InverterState.RUN and not enable:
-            self.state = InverterState.READY
+        elif state is _RUN and not enable:
+            self.state = _READY
             self._armed = True
 
     def _enter_safe(self) -> None:
@@ -225,53 +240,103 @@ class InverterLogic:
 
         `motor_loss_w` heats the motor winding, `inverter_loss_w` the power stage."""
         # Runs 4 times per plant ms: `_update_thermal`, `timeout_ns` and `torque_limit_nm`
-        # are written out here with the same expressions in the same order (same floats).
-        p = self.params
+        # are written out here with the same expressions in the same order (same floats);
+        # the parameters' derived values come from `_Constants` (computed once, the same
+        # expressions), min/max of two floats are written as the conditional expressions
+        # the builtins evaluate (min(a, b) is b if b < a else a; max(a, b) is b if b > a
+        # else a: the same result for NaN and signed zeros too).
+        k = self._constants
+        if k.params is not self.params:  # parameters replaced after construction
+            k = self._constants = _Constants(self.params)
         if self._start_ns is None:
             self._start_ns = now_ns
-        if not math.isfinite(motor_loss_w) or motor_loss_w < 0.0:
+        # not (finite and >= 0), i.e. NaN, ±inf or negative: no heat.
+        if not 0.0 <= motor_loss_w < _INF:
             motor_loss_w = 0.0
-        if not math.isfinite(inverter_loss_w) or inverter_loss_w < 0.0:
+        if not 0.0 <= inverter_loss_w < _INF:
             inverter_loss_w = 0.0
-        ambient = p.ambient_temp_c
+        ambient = k.ambient_temp_c
         motor_temp = self.motor_temp_c
-        heat_out_w = (motor_temp - ambient) / p.thermal_resistance_kpw
-        motor_temp += dt_s * (motor_loss_w - heat_out_w) / p.thermal_capacity_jpk
+        heat_out_w = (motor_temp - ambient) / k.thermal_resistance_kpw
+        motor_temp += dt_s * (motor_loss_w - heat_out_w) / k.thermal_capacity_jpk
         self.motor_temp_c = motor_temp
-        inv_out_w = (self.inverter_temp_c - ambient) / p.inverter_thermal_resistance_kpw
+        inv_out_w = (self.inverter_temp_c - ambient) / k.inverter_thermal_resistance_kpw
         self.inverter_temp_c += (dt_s * (inverter_loss_w - inv_out_w)
-                                 / p.inverter_thermal_capacity_jpk)
-        start = p.derate_start_temp_c
-        over = (motor_temp - start) / (p.derate_end_temp_c - start)
-        derate = 1.0 - max(0.0, min(1.0, over))
+                                 / k.inverter_thermal_capacity_jpk)
+        over = (motor_temp - k.derate_start_temp_c) / k.derate_span_k
+        over = over if over < 1.0 else 1.0
+        derate = 1.0 - (over if over > 0.0 else 0.0)
         self._derate_factor = derate
         state = self.state
-        if state is InverterState.INIT:
-            if now_ns - self._start_ns >= int(p.init_time_s * 1e9):
-                self.state = state = InverterState.READY
+        if state is _INIT:
+            if now_ns - self._start_ns >= k.init_ns:
+                self.state = state = _READY
                 self._ready_ns = now_ns
-        elif state is InverterState.RUN or state is InverterState.READY:
+        elif state is _RUN or state is _READY:
             # Supervised from READY on: an ECU that never comes (or goes away) is a
             # timeout whether or not the inverter was ever enabled.
             last = self._last_good_ns if self._last_good_ns is not None else self._ready_ns
-            if last is None or now_ns - last > p.cmd_timeout_cycles * self.cmd_period_ns:
+            if last is None or now_ns - last > k.cmd_timeout_cycles * self.cmd_period_ns:
                 self._enter_safe()
                 self._good_streak = 0
                 state = self.state
-        if state is InverterState.FAULT:
+        if state is _FAULT:
             self.torque_demand_nm = 0.0
             return 0.0
-        if state is InverterState.RUN:
-            limit = p.max_torque_nm * derate
-            target = max(-limit, min(limit, self._request_nm))
-            rate = p.torque_rate_limit_nmps
+        if state is _RUN:
+            limit = k.max_torque_nm * derate
+            request = self._request_nm
+            target = request if request < limit else limit
+            if not target > -limit:
+                target = -limit
+            rate = k.torque_rate_limit_nmps
         else:
             # READY / SAFE / INIT: ramp whatever torque is left to zero within the named time.
             target = 0.0
-            rate = p.max_torque_nm / p.ramp_to_zero_time_s
+            rate = k.ramp_rate_nmps
         step_max = rate * dt_s
         demand = self.torque_demand_nm
-        delta = max(-step_max, min(step_max, target - demand))
+        delta = target - demand
+        if not delta < step_max:
+            delta = step_max
+        if not delta > -step_max:
+            delta = -step_max
         demand += delta
         self.torque_demand_nm = demand
         return demand
+
+
+class _Constants:
+    """What `InverterLogic.step` derives from its parameters, computed once with the
+    expressions it used per step (so the same floats)."""
+
+    __slots__ = (
+        "ambient_temp_c",
+        "cmd_timeout_cycles",
+        "derate_span_k",
+        "derate_start_temp_c",
+        "init_ns",
+        "inverter_thermal_capacity_jpk",
+        "inverter_thermal_resistance_kpw",
+        "max_torque_nm",
+        "params",
+        "ramp_rate_nmps",
+        "thermal_capacity_jpk",
+        "thermal_resistance_kpw",
+        "torque_rate_limit_nmps",
+    )
+
+    def __init__(self, p: InverterParams) -> None:
+        self.params = p
+        self.ambient_temp_c = p.ambient_temp_c
+        self.thermal_resistance_kpw = p.thermal_resistance_kpw
+        self.thermal_capacity_jpk = p.thermal_capacity_jpk
+        self.inverter_thermal_resistance_kpw = p.inverter_thermal_resistance_kpw
+        self.inverter_thermal_capacity_jpk = p.inverter_thermal_capacity_jpk
+        self.derate_start_temp_c = p.derate_start_temp_c
+        self.derate_span_k = p.derate_end_temp_c - p.derate_start_temp_c
+        self.init_ns = int(p.init_time_s * 1e9)
+        self.cmd_timeout_cycles = p.cmd_timeout_cycles
+        self.max_torque_nm = p.max_torque_nm
+        self.torque_rate_limit_nmps = p.torque_rate_limit_nmps
+        self.ramp_rate_nmps = p.max_torque_nm / p.ramp_to_zero_time_s

@@ -27,11 +27,15 @@ from dbc.codec import Encoder, Receiver
 from dbc.network import Network
 from plant.motor import MotorModel
 from plant.nodes.common import Cyclic, Saturator
-from plant.nodes.inverter_logic import InverterLogic, InverterParams
+from plant.nodes.inverter_logic import InverterFault, InverterLogic, InverterParams, InverterState
 
 WHEEL_NAMES = ("FL", "FR", "RL", "RR")
 RPM_PER_RADPS = 60.0 / (2.0 * math.pi)
 TORQUE_CMD = "ECU_TorqueCmd"
+# float(member) of the state and fault enums, looked up (IntEnum.__float__ per frame was
+# ~0.15 us each).
+_FLOAT_OF: dict[InverterState | InverterFault, float] = {
+    **{m: float(m) for m in InverterState}, **{m: float(m) for m in InverterFault}}
 
 
 class InverterNode:
@@ -55,6 +59,12 @@ class InverterNode:
         self._status2_due = Cyclic(net.message(self.status2_name).cycle_time_ns)
         self._sat = Saturator(net, self.status_name)
         self._sat2 = Saturator(net, self.status2_name)
+        self._status_values = self._sat.builder(("State", "TrqAct", "MotorSpeed", "FaultCode"))
+        self._status2_values = self._sat2.builder(
+            ("Derating", "DcVoltage", "DcCurrent", "MotorTemp", "InvTemp", "TrqLimit"))
+        self._loss = motor.loss_scalar
+        self._max_torque = motor.max_torque_scalar
+        self._encode = self.tx.encode
         self._trq_sig = f"TrqReq_{wheel}"
         self._en_sig = f"Enable_{wheel}"
         self.silent = False
@@ -89,8 +99,7 @@ class InverterNode:
         self.actual_torque_nm = actual_torque_nm
         self.motor_speed_radps = motor_speed_radps
         self.dc_voltage_v = dc_voltage_v
-        motor = self.motor
-        loss = float(motor.loss_w(actual_torque_nm, motor_speed_radps))
+        loss = self._loss(actual_torque_nm, motor_speed_radps)
         power = actual_torque_nm * motor_speed_radps + loss
         self.dc_power_w = power
         self.dc_current_a = power / dc_voltage_v if dc_voltage_v > 1.0 else 0.0
@@ -98,9 +107,15 @@ class InverterNode:
         share = logic.params.inverter_loss_share
         demand = logic.step(now_ns, dt_s, (1.0 - share) * loss, share * loss)
         # The physics clips to the speed-dependent envelope too; limiting here keeps the
-        # published TrqLimit and the demand consistent.
-        limit = min(logic.torque_limit_nm, motor.max_torque_scalar(motor_speed_radps))
-        return max(-limit, min(limit, demand))
+        # published TrqLimit and the demand consistent. min/max of two floats written out
+        # as the builtins evaluate them (see InverterLogic.step); the first term is
+        # `logic.torque_limit_nm`.
+        limit = logic.params.max_torque_nm * logic._derate_factor
+        envelope = self._max_torque(motor_speed_radps)
+        if envelope < limit:
+            limit = envelope
+        demand = demand if demand < limit else limit
+        return demand if demand > -limit else -limit
 
     @property
     def torque_limit_nm(self) -> float:
@@ -121,25 +136,17 @@ class InverterNode:
         if not self._status_due.due(now_ns) or self.silent:
             return []
         logic = self.logic
-        values = self._sat({
-            "State": float(logic.state),
-            "TrqAct": self.actual_torque_nm,
-            "MotorSpeed": self.motor_speed_radps * RPM_PER_RADPS,
-            "FaultCode": float(logic.fault),
-        })
-        return [self.tx.encode(self.status_name, values, now_ns=now_ns)]
+        values = self._status_values(_FLOAT_OF[logic.state], self.actual_torque_nm,
+                                     self.motor_speed_radps * RPM_PER_RADPS,
+                                     _FLOAT_OF[logic.fault])
+        return [self._encode(self.status_name, values, now_ns=now_ns)]
 
     def slow_frames(self, now_ns: int) -> list[can.Message]:
         """INV_<X>_Status2 if due (10 ms)."""
         if not self._status2_due.due(now_ns) or self.silent:
             return []
         logic = self.logic
-        values = self._sat2({
-            "Derating": 1.0 if logic.derating else 0.0,
-            "DcVoltage": self.dc_voltage_v,
-            "DcCurrent": self.dc_current_a,
-            "MotorTemp": logic.motor_temp_c,
-            "InvTemp": logic.inverter_temp_c,
-            "TrqLimit": self.torque_limit_nm,
-        })
-        return [self.tx.encode(self.status2_name, values, now_ns=now_ns)]
+        values = self._status2_values(1.0 if logic.derating else 0.0, self.dc_voltage_v,
+                                      self.dc_current_a, logic.motor_temp_c,
+                                      logic.inverter_temp_c, self.torque_limit_nm)
+        return [self._encode(self.status2_name, values, now_ns=now_ns)]

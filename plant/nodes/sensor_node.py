@@ -20,6 +20,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -70,6 +71,12 @@ class SensorNode:
         self.period_ns = periods.pop()
         self._due = Cyclic(self.period_ns)
         self._sat = {m: Saturator(net, m) for m in self.MESSAGES}
+        self._wheel_values = self._sat["SNS_WheelSpeed"].builder(
+            (*(f"WhlSpd_{w}" for w in WHEELS), *(f"WhlSpdValid_{w}" for w in WHEELS)))
+        self._imu_values = self._sat["SNS_IMU"].builder(("ImuValid", "Ax", "Ay", "YawRate"))
+        self._driver_values = self._sat["SNS_DriverInput"].builder(
+            ("SwaValid", "PedalValid", "SteerWhlAngle", "SteerWhlRate", "AccelPedal",
+             "BrakePedal"))
         self._last_angle: float | None = None
         self.last_reading: SensorReading | None = None
 
@@ -85,20 +92,16 @@ class SensorNode:
         rate = 0.0 if self._last_angle is None else (
             (angle - self._last_angle) / (self.period_ns * 1e-9))
         self._last_angle = angle
-        wheel = {f"WhlSpd_{w}": r.wheel_speed_radps[i] for i, w in enumerate(WHEELS)}
-        wheel.update({f"WhlSpdValid_{w}": 1.0 for w in WHEELS})
-        sat = self._sat
+        w = r.wheel_speed_radps
+        encode = self.tx.encode
         return [
-            self.tx.encode("SNS_WheelSpeed", sat["SNS_WheelSpeed"](wheel), now_ns=now_ns),
-            self.tx.encode("SNS_IMU", sat["SNS_IMU"]({
-                "ImuValid": 1.0, "Ax": r.ax_mps2, "Ay": r.ay_mps2,
-                "YawRate": r.yaw_rate_radps}), now_ns=now_ns),
-            self.tx.encode("SNS_DriverInput", sat["SNS_DriverInput"]({
-                "SwaValid": 1.0, "PedalValid": 1.0,
-                "SteerWhlAngle": r.steering_wheel_angle_rad * DEG_PER_RAD,
-                "SteerWhlRate": rate * DEG_PER_RAD,
-                "AccelPedal": r.accelerator * 100.0, "BrakePedal": r.brake * 100.0,
-            }), now_ns=now_ns),
+            encode("SNS_WheelSpeed", self._wheel_values(w[0], w[1], w[2], w[3],
+                                                        1.0, 1.0, 1.0, 1.0), now_ns=now_ns),
+            encode("SNS_IMU", self._imu_values(1.0, r.ax_mps2, r.ay_mps2, r.yaw_rate_radps),
+                   now_ns=now_ns),
+            encode("SNS_DriverInput", self._driver_values(
+                1.0, 1.0, r.steering_wheel_angle_rad * DEG_PER_RAD, rate * DEG_PER_RAD,
+                r.accelerator * 100.0, r.brake * 100.0), now_ns=now_ns),
         ]
 
 
@@ -118,6 +121,8 @@ class EmbNode:
         self.timeout_ns = params.emb_cmd_timeout_cycles * net.message(self.CMD).cycle_time_ns
         self._due = Cyclic(net.message(self.STATUS).cycle_time_ns)
         self._sat = Saturator(net, self.STATUS)
+        self._values = self._sat.builder(
+            (*(f"BrkTrqAct_{w}" for w in WHEELS), "EMB_State", "EMB_FaultCode"))
         self._start_ns: int | None = None
         self._last_good_ns: int | None = None
         self.requests_nm: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
@@ -160,16 +165,19 @@ class EmbNode:
             self.requests_nm = (0.0, 0.0, 0.0, 0.0)
         else:
             self.fault = "NONE"
-            self.state = "ACTIVE" if any(r > 0.0 for r in self.requests_nm) else "READY"
+            r = self.requests_nm  # any(r > 0.0 ...) of the four, without a generator
+            self.state = ("ACTIVE" if r[0] > 0.0 or r[1] > 0.0 or r[2] > 0.0 or r[3] > 0.0
+                          else "READY")
         return self.requests_nm
 
-    def frames(self, now_ns: int, actual_nm: tuple[float, ...]) -> list[can.Message]:
+    def frames(self, now_ns: int, actual_nm: Sequence[float]) -> list[can.Message]:
+        """EMB_Status if due; `actual_nm` the four actual brake torques (N·m, FL..RR)."""
         if not self._due.due(now_ns):
             return []
-        values = {f"BrkTrqAct_{w}": actual_nm[i] for i, w in enumerate(WHEELS)}
-        values["EMB_State"] = float(self._states[self.state])
-        values["EMB_FaultCode"] = float(self._faults[self.fault])
-        return [self.tx.encode(self.STATUS, self._sat(values), now_ns=now_ns)]
+        values = self._values(actual_nm[0], actual_nm[1], actual_nm[2], actual_nm[3],
+                              float(self._states[self.state]),
+                              float(self._faults[self.fault]))
+        return [self.tx.encode(self.STATUS, values, now_ns=now_ns)]
 
 
 class BmsNode:
@@ -184,6 +192,8 @@ class BmsNode:
         self._states = net.value_table(self.STATUS, "BMS_State")
         self._due = Cyclic(net.message(self.STATUS).cycle_time_ns)
         self._sat = Saturator(net, self.STATUS)
+        self._values = self._sat.builder(("BMS_State", "PackVoltage", "PackCurrent", "SOC",
+                                          "PwrLimDischarge", "PwrLimCharge", "PackTemp"))
         self._start_ns: int | None = None
 
     def state(self, now_ns: int) -> str:
@@ -194,14 +204,12 @@ class BmsNode:
         return "DERATED" if self.battery.power_limited else "READY"
 
     def frames(self, now_ns: int) -> list[can.Message]:
-        state = self.state(now_ns)
+        if self._start_ns is None:  # what `state` does first, also when nothing is due
+            self._start_ns = now_ns
         if not self._due.due(now_ns):
             return []
         b = self.battery
-        values = {
-            "BMS_State": float(self._states[state]),
-            "PackVoltage": b.voltage_v, "PackCurrent": b.current_a, "SOC": b.soc * 100.0,
-            "PwrLimDischarge": b.discharge_limit_w(), "PwrLimCharge": b.charge_limit_w(),
-            "PackTemp": b.params.temperature_c,
-        }
-        return [self.tx.encode(self.STATUS, self._sat(values), now_ns=now_ns)]
+        values = self._values(float(self._states[self.state(now_ns)]), b.voltage_v,
+                              b.current_a, b.soc * 100.0, b.discharge_limit_w(),
+                              b.charge_limit_w(), b.params.temperature_c)
+        return [self.tx.encode(self.STATUS, values, now_ns=now_ns)]
