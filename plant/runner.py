@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
+from operator import itemgetter
 from typing import Any
 
 import can
@@ -60,11 +61,19 @@ STEP_S = STEP_NS * 1e-9
 MAX_CATCH_UP_STEPS = 1000
 
 _COL = {name: i for i, name in enumerate(TRUTH_COLUMNS)}
+# The truth columns the driver and the sensor node see, as tuple getters (every 5 ms).
+_OBSERVED = itemgetter(*(_COL[n] for n in ("x_m", "y_m", "psi_rad", "vx_mps", "vy_mps",
+                                           "ay_mps2", "yaw_rate_radps")))
+_IMU = itemgetter(_COL["ax_mps2"], _COL["ay_mps2"], _COL["yaw_rate_radps"])
+_WHEELS = itemgetter(_COL["omega_fl_radps"], _COL["omega_fr_radps"], _COL["omega_rl_radps"],
+                     _COL["omega_rr_radps"])
 # State indices as plain ints for the 1 ms step (an IntEnum member costs an attribute
 # lookup and an __add__ through the enum per use).
 _TM = (int(S.TM_FL), int(S.TM_FR), int(S.TM_RL), int(S.TM_RR))
 _OMEGA = (int(S.OMEGA_FL), int(S.OMEGA_FR), int(S.OMEGA_RL), int(S.OMEGA_RR))
 _TB = slice(int(S.TB_FL), int(S.TB_RR) + 1)
+_TM_OF = itemgetter(*_TM)
+_OMEGA_OF = itemgetter(*_OMEGA)
 TruthSink = Callable[[tuple[float, ...]], object]
 
 
@@ -179,10 +188,12 @@ class PlantRunner:
         voltage = self.battery.voltage_v
         ig = self._ig
         fl, fr, rl, rr = self.inverters
-        demands = (fl.step(now_ns, STEP_S, x[_TM[0]], ig * x[_OMEGA[0]], voltage),
-                   fr.step(now_ns, STEP_S, x[_TM[1]], ig * x[_OMEGA[1]], voltage),
-                   rl.step(now_ns, STEP_S, x[_TM[2]], ig * x[_OMEGA[2]], voltage),
-                   rr.step(now_ns, STEP_S, x[_TM[3]], ig * x[_OMEGA[3]], voltage))
+        tm_fl, tm_fr, tm_rl, tm_rr = _TM_OF(x)
+        om_fl, om_fr, om_rl, om_rr = _OMEGA_OF(x)
+        demands = (fl.step(now_ns, STEP_S, tm_fl, ig * om_fl, voltage),
+                   fr.step(now_ns, STEP_S, tm_fr, ig * om_fr, voltage),
+                   rl.step(now_ns, STEP_S, tm_rl, ig * om_rl, voltage),
+                   rr.step(now_ns, STEP_S, tm_rr, ig * om_rr, voltage))
         brakes = self.emb.step(now_ns)
         self._send(fl.fast_frames(now_ns) + fr.fast_frames(now_ns) + rl.fast_frames(now_ns)
                    + rr.fast_frames(now_ns), now_ns, t_s)
@@ -305,20 +316,13 @@ class PlantRunner:
 
     def _sense_and_drive(self, now_ns: int, t_s: float) -> list[can.Message]:
         row = self.vehicle.truth_row()
-        c = _COL
         period_s = self.sensor_node.period_ns * 1e-9
-        obs = DriverObservation(row[c["x_m"]], row[c["y_m"]], row[c["psi_rad"]],
-                                row[c["vx_mps"]], row[c["vy_mps"]], row[c["ay_mps2"]],
-                                row[c["yaw_rate_radps"]])
-        self._command = self.driver.step(obs, period_s)
-        cmd = self._command
+        self._command = cmd = self.driver.step(DriverObservation(*_OBSERVED(row)), period_s)
+        ax, ay, yaw_rate = _IMU(row)
         truth = SensorTruth(
-            ax_mps2=row[c["ax_mps2"]], ay_mps2=row[c["ay_mps2"]],
-            yaw_rate_radps=row[c["yaw_rate_radps"]],
+            ax_mps2=ax, ay_mps2=ay, yaw_rate_radps=yaw_rate,
             steering_wheel_angle_rad=cmd.steering_wheel_angle_rad,
-            accelerator=cmd.accelerator, brake=cmd.brake,
-            wheel_speed_radps=(row[c["omega_fl_radps"]], row[c["omega_fr_radps"]],
-                               row[c["omega_rl_radps"]], row[c["omega_rr_radps"]]))
+            accelerator=cmd.accelerator, brake=cmd.brake, wheel_speed_radps=_WHEELS(row))
         return self.sensor_node.frames(now_ns, t_s, truth)
 
     def _send(self, frames: Iterable[can.Message], now_ns: int, t_s: float,

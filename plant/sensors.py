@@ -122,16 +122,6 @@ class SensorChannel:
         self._z: list[float] = []
         self._z_next = 0
 
-    def _noise(self, sigma: float) -> float:
-        """The next N(0, σ) sample of this channel's stream."""
-        i = self._z_next
-        z = self._z
-        if i >= len(z):
-            z = self._z = self._rng.standard_normal(self.NOISE_BLOCK).tolist()
-            i = 0
-        self._z_next = i + 1
-        return 0.0 + sigma * z[i]
-
     def inject(self, fault: Fault | None) -> None:
         """Schedule a fault (None clears it); it acts from `fault.start_s` on."""
         self.fault = fault
@@ -141,7 +131,17 @@ class SensorChannel:
             raise ValueError(f"sensor {self.name}: truth {truth!r} is not finite")
         spec = self.spec
         # Draw every sample, even when stuck, so the noise stream does not depend on faults.
-        noise = self._noise(spec.sigma) if spec.sigma > 0.0 else 0.0
+        sigma = spec.sigma
+        if sigma > 0.0:
+            i = self._z_next
+            z = self._z
+            if i >= len(z):
+                z = self._z = self._rng.standard_normal(self.NOISE_BLOCK).tolist()
+                i = 0
+            self._z_next = i + 1
+            noise = 0.0 + sigma * z[i]  # = rng.normal(0.0, sigma), see NOISE_BLOCK
+        else:
+            noise = 0.0
         fault = self.fault
         active = fault is not None and t_s >= fault.start_s
         if active and fault is not None and fault.kind == "stuck" and self._last is not None:
@@ -151,7 +151,14 @@ class SensorChannel:
             value += fault.drift_rate * (t_s - fault.start_s)
         if spec.resolution > 0.0:
             value = round(value / spec.resolution) * spec.resolution
-        value = min(max(value, spec.lo), spec.hi)
+        # min(max(value, lo), hi) as the builtins evaluate it (max(a, b) is b if b > a
+        # else a; min(a, b) is b if b < a else a): 10 channels every 5 ms.
+        lo = spec.lo
+        if lo > value:
+            value = lo
+        hi = spec.hi
+        if hi < value:
+            value = hi
         self._last = value
         return value
 

@@ -20,7 +20,7 @@ from dbc.network import Network, load
 from plant.battery import Battery, BatteryParams
 from plant.faults import parse_faults
 from plant.motor import MotorModel
-from plant.nodes.common import Saturator
+from plant.nodes.common import Cyclic, Saturator
 from plant.nodes.inverter_logic import InverterLogic, InverterParams, InverterState
 from plant.nodes.inverter_node import WHEEL_NAMES, InverterNode
 from plant.runner_lockstep import LockstepPlant
@@ -401,3 +401,27 @@ def test_runner_without_faults_equals_the_filtered_path() -> None:
                           "sensor-stuck:ax@100"))
     assert len(quiet[0]) > 1500 and len(quiet[1]) == 300
     assert quiet == idle
+
+
+# -- Cyclic ------------------------------------------------------------------------------
+class ReferenceCyclic(Cyclic):
+    def due(self, now_ns: int) -> bool:  # cc2a56c
+        if self._next_ns is None:
+            self._next_ns = now_ns
+        if now_ns < self._next_ns:
+            return False
+        behind = (now_ns - self._next_ns) // self.period_ns
+        self.missed += behind
+        self._next_ns += (behind + 1) * self.period_ns
+        return True
+
+
+def test_cyclic_equals_the_reference_with_stalls() -> None:
+    rng = random.Random(2)
+    fast, ref = Cyclic(10 * MS), ReferenceCyclic(10 * MS)
+    now = rng.randrange(10**9)
+    for _ in range(5000):
+        now += rng.choice((MS, MS, MS, 0, 7 * MS, 10 * MS, 25 * MS, 301 * MS))
+        assert fast.due(now) == ref.due(now)
+        assert (fast._next_ns, fast.missed) == (ref._next_ns, ref.missed)
+    assert fast.missed > 0

@@ -22,13 +22,17 @@ class Cyclic:
         self.missed = 0
 
     def due(self, now_ns: int) -> bool:
-        if self._next_ns is None:
-            self._next_ns = now_ns
-        if now_ns < self._next_ns:
+        # ~11 calls per plant ms: the attributes read once each.
+        next_ns = self._next_ns
+        if next_ns is None:
+            next_ns = now_ns
+        elif now_ns < next_ns:
             return False
-        behind = (now_ns - self._next_ns) // self.period_ns
-        self.missed += behind
-        self._next_ns += (behind + 1) * self.period_ns
+        period = self.period_ns
+        behind = (now_ns - next_ns) // period
+        if behind:
+            self.missed += behind
+        self._next_ns = next_ns + (behind + 1) * period
         return True
 
 

@@ -32,6 +32,7 @@ from plant.nodes.inverter_logic import InverterFault, InverterLogic, InverterPar
 WHEEL_NAMES = ("FL", "FR", "RL", "RR")
 RPM_PER_RADPS = 60.0 / (2.0 * math.pi)
 TORQUE_CMD = "ECU_TorqueCmd"
+_NAN = math.nan
 # float(member) of the state and fault enums, looked up (IntEnum.__float__ per frame was
 # ~0.15 us each).
 _FLOAT_OF: dict[InverterState | InverterFault, float] = {
@@ -83,9 +84,9 @@ class InverterNode:
         d = self.rx.decode(msg, now_ns)
         if d.name != TORQUE_CMD:
             return
-        torque = d.values.get(self._trq_sig, math.nan)
-        enable = d.values.get(self._en_sig, 0.0) >= 0.5
-        self.logic.on_command(now_ns, torque, enable, d.usable)
+        values = d.values
+        self.logic.on_command(now_ns, values.get(self._trq_sig, _NAN),
+                              values.get(self._en_sig, 0.0) >= 0.5, d.usable)
 
     # -- step ------------------------------------------------------------------------------
     def step(self, now_ns: int, dt_s: float, actual_torque_nm: float,
