@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
+from operator import itemgetter
 from typing import Any
 
 import can
@@ -60,11 +61,19 @@ STEP_S = STEP_NS * 1e-9
 MAX_CATCH_UP_STEPS = 1000
 
 _COL = {name: i for i, name in enumerate(TRUTH_COLUMNS)}
+# The truth columns the driver and the sensor node see, as tuple getters (every 5 ms).
+_OBSERVED = itemgetter(*(_COL[n] for n in ("x_m", "y_m", "psi_rad", "vx_mps", "vy_mps",
+                                           "ay_mps2", "yaw_rate_radps")))
+_IMU = itemgetter(_COL["ax_mps2"], _COL["ay_mps2"], _COL["yaw_rate_radps"])
+_WHEELS = itemgetter(_COL["omega_fl_radps"], _COL["omega_fr_radps"], _COL["omega_rl_radps"],
+                     _COL["omega_rr_radps"])
 # State indices as plain ints for the 1 ms step (an IntEnum member costs an attribute
 # lookup and an __add__ through the enum per use).
 _TM = (int(S.TM_FL), int(S.TM_FR), int(S.TM_RL), int(S.TM_RR))
 _OMEGA = (int(S.OMEGA_FL), int(S.OMEGA_FR), int(S.OMEGA_RL), int(S.OMEGA_RR))
 _TB = slice(int(S.TB_FL), int(S.TB_RR) + 1)
+_TM_OF = itemgetter(*_TM)
+_OMEGA_OF = itemgetter(*_OMEGA)
 TruthSink = Callable[[tuple[float, ...]], object]
 
 
@@ -127,6 +136,10 @@ class PlantRunner:
         self.faults = combine_faults(scenario.faults, faults)
         self.tx_faults = FrameFaults(self.faults)
         self.rx_faults = FrameFaults(self.faults)
+        # Faults that switch node or sensor state (`_apply_faults`); the message faults
+        # act in the filters.
+        self._state_faults = tuple(f for f in self.faults
+                                   if f.kind not in ("drop", "delay", "corrupt"))
         self.counters = RunnerCounters()
         self._names = {(m.frame_id, m.is_extended): m.name for m in self.net.messages}
         cmd_id = self.net.message("ECU_TorqueCmd").frame_id
@@ -157,10 +170,12 @@ class PlantRunner:
         if self._t0_ns is None:
             self._t0_ns = now_ns
             self._phys_ns = now_ns
-        self._catch_up(now_ns)
+        if now_ns - self._phys_ns >= STEP_NS:  # a release was skipped (`_catch_up`)
+            self._catch_up(now_ns)
         t_s = (now_ns - self._t0_ns) * 1e-9
         self._receive(now_ns, t_s)
-        self._apply_faults(t_s)
+        if self._state_faults:
+            self._apply_faults(t_s)
         # Each group is sent as soon as it is built, most frequent first, so that the extra
         # work of a 10 ms instant does not shift the send times of the 5 ms and 1 ms frames
         # (a real node transmits independently of the others).
@@ -172,18 +187,22 @@ class PlantRunner:
         x = self.vehicle.x
         voltage = self.battery.voltage_v
         ig = self._ig
-        fl, fr, rl, rr = inverters = self.inverters
-        demands = (fl.step(now_ns, STEP_S, x[_TM[0]], ig * x[_OMEGA[0]], voltage),
-                   fr.step(now_ns, STEP_S, x[_TM[1]], ig * x[_OMEGA[1]], voltage),
-                   rl.step(now_ns, STEP_S, x[_TM[2]], ig * x[_OMEGA[2]], voltage),
-                   rr.step(now_ns, STEP_S, x[_TM[3]], ig * x[_OMEGA[3]], voltage))
+        fl, fr, rl, rr = self.inverters
+        tm_fl, tm_fr, tm_rl, tm_rr = _TM_OF(x)
+        om_fl, om_fr, om_rl, om_rr = _OMEGA_OF(x)
+        demands = (fl.step(now_ns, STEP_S, tm_fl, ig * om_fl, voltage),
+                   fr.step(now_ns, STEP_S, tm_fr, ig * om_fr, voltage),
+                   rl.step(now_ns, STEP_S, tm_rl, ig * om_rl, voltage),
+                   rr.step(now_ns, STEP_S, tm_rr, ig * om_rr, voltage))
         brakes = self.emb.step(now_ns)
         self._send(fl.fast_frames(now_ns) + fr.fast_frames(now_ns) + rl.fast_frames(now_ns)
                    + rr.fast_frames(now_ns), now_ns, t_s)
-        slow = [m for inv in inverters for m in inv.slow_frames(now_ns)]
-        slow.extend(self.emb.frames(now_ns, tuple(x[_TB])))
-        slow.extend(self.bms.frames(now_ns))
-        self._send(slow, now_ns, t_s)
+        # The 10 ms frames, in the same order: inverters, EMB, BMS (none in 9 ms of 10).
+        slow = (fl.slow_frames(now_ns) + fr.slow_frames(now_ns) + rl.slow_frames(now_ns)
+                + rr.slow_frames(now_ns) + self.emb.frames(now_ns, x[_TB])
+                + self.bms.frames(now_ns))
+        if slow:
+            self._send(slow, now_ns, t_s)
         self._inputs = PlantInputs(t_s, self._command.steering_wheel_angle_rad, demands,
                                    brakes)
         self._physics_step()
@@ -246,26 +265,35 @@ class PlantRunner:
         v = self.vehicle
         v.step(inputs, STEP_S)
         self._phys_ns += STEP_NS
-        self.battery.step(sum(inv.dc_power_w for inv in self.inverters), STEP_S)
+        fl, fr, rl, rr = self.inverters
+        # sum() of the four (not a+b+c+d: Python 3.12's sum of floats is compensated, so the
+        # same expression keeps the same bytes on every version).
+        self.battery.step(sum((fl.dc_power_w, fr.dc_power_w, rl.dc_power_w, rr.dc_power_w)),
+                          STEP_S)
         row = v.step_start_truth_row()
         self.last_truth = row
         if self.truth_sink is not None:
             self.truth_sink(row)
 
     def _receive(self, now_ns: int, t_s: float) -> None:
-        frames: list[can.Message] = self.rx_faults.release(now_ns)
+        rx = self.rx_faults
+        frames: list[can.Message] = rx.release(now_ns)
+        by_message = rx.by_message  # messages with a fault: the filter's fast exit inlined
         bus = self.bus
+        names = self._names
+        listeners = self._listeners
+        received = self.counters.frames_received
         while (msg := bus.recv(timeout=0)) is not None:
-            name = self._names.get((msg.arbitration_id, msg.is_extended_id))
-            if name is None or msg.arbitration_id not in self._listeners:
+            name = names.get((msg.arbitration_id, msg.is_extended_id))
+            if name is None or msg.arbitration_id not in listeners:
                 self.counters.frames_ignored += 1
                 continue
-            self.counters.frames_received[name] = self.counters.frames_received.get(name, 0) + 1
-            passed = self.rx_faults.filter(msg, name, now_ns, t_s)
+            received[name] = received.get(name, 0) + 1
+            passed = rx.filter(msg, name, now_ns, t_s) if by_message.get(name) else msg
             if passed is not None:
                 frames.append(passed)
         for msg in frames:
-            for listener in self._listeners.get(msg.arbitration_id, ()):
+            for listener in listeners.get(msg.arbitration_id, ()):
                 listener(msg, now_ns)
 
     def _apply_faults(self, t_s: float) -> None:
@@ -288,20 +316,13 @@ class PlantRunner:
 
     def _sense_and_drive(self, now_ns: int, t_s: float) -> list[can.Message]:
         row = self.vehicle.truth_row()
-        c = _COL
         period_s = self.sensor_node.period_ns * 1e-9
-        obs = DriverObservation(row[c["x_m"]], row[c["y_m"]], row[c["psi_rad"]],
-                                row[c["vx_mps"]], row[c["vy_mps"]], row[c["ay_mps2"]],
-                                row[c["yaw_rate_radps"]])
-        self._command = self.driver.step(obs, period_s)
-        cmd = self._command
+        self._command = cmd = self.driver.step(DriverObservation(*_OBSERVED(row)), period_s)
+        ax, ay, yaw_rate = _IMU(row)
         truth = SensorTruth(
-            ax_mps2=row[c["ax_mps2"]], ay_mps2=row[c["ay_mps2"]],
-            yaw_rate_radps=row[c["yaw_rate_radps"]],
+            ax_mps2=ax, ay_mps2=ay, yaw_rate_radps=yaw_rate,
             steering_wheel_angle_rad=cmd.steering_wheel_angle_rad,
-            accelerator=cmd.accelerator, brake=cmd.brake,
-            wheel_speed_radps=(row[c["omega_fl_radps"]], row[c["omega_fr_radps"]],
-                               row[c["omega_rl_radps"]], row[c["omega_rr_radps"]]))
+            accelerator=cmd.accelerator, brake=cmd.brake, wheel_speed_radps=_WHEELS(row))
         return self.sensor_node.frames(now_ns, t_s, truth)
 
     def _send(self, frames: Iterable[can.Message], now_ns: int, t_s: float,
@@ -311,7 +332,7 @@ class PlantRunner:
         The whole group is filtered before the first frame is sent (the filter may hold
         frames back or corrupt them; the bus sees the group in order)."""
         names = self._names
-        if not filtered:
+        if not filtered and self.tx_faults.by_message:
             tx = self.tx_faults
             by_message = tx.by_message  # messages with a fault: the filter's fast exit inlined
             out: list[can.Message] = []
