@@ -16,24 +16,35 @@ wraps each part of `EcuNode.fast_step` in a thread-CPU-time timer:
 Prints µs per ms (mean over the replay with the smallest total; the timers' own cost is
 included in each part, ~0.2-0.4 µs per call) and the share of the total, plus the plain
 per-instance CPU time p50/p99 (minimum over the replays per instance, no timers), and the
-machine. Run it against an old tree with PYTHONPATH=<tree> python <tree>/benchmarks/...
+machine.
 
-    python benchmarks/ecu_fast_breakdown.py [--reps 3]
+Before/after, interleaved: `--against OLD_TREE --pairs N` runs this script N times for this
+tree and for OLD_TREE alternately (each a fresh process, `--tree` = the code it imports,
+this script's own measurement), and prints per tree the median and range over the runs of
+each figure (the host's speed drifts between minutes: only interleaved runs compare).
+
+    python benchmarks/ecu_fast_breakdown.py [--reps 3] [--against /tmp/old --pairs 5]
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
+import json
 import os
 import platform
+import statistics
+import subprocess
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
+SCRIPT_TREE = Path(__file__).resolve().parents[1]
+# The tree whose code is measured (--tree, read before the imports below), default this one.
+ROOT = (Path(sys.argv[sys.argv.index("--tree") + 1]).resolve() if "--tree" in sys.argv[:-1]
+        else SCRIPT_TREE)
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
@@ -68,7 +79,9 @@ def _replay(frames: dict[int, list[Any]], acc: dict[str, int] | None) -> tuple[i
         _wrap(node.sup, "on_frame", "supervision on_frame (ecu.supervision)", acc)
         _wrap(node.sup, "step", "supervision step (ecu.supervision)", acc)
         _wrap(node.modes, "step", "mode machine (ecu.modes)", acc)
-        _wrap(node.fast, "step", "fast path (ecu.fastpath)", acc)
+        # The node calls FastPath.step_measured since this session (FastPath.step before).
+        _wrap(node.fast, "step_measured" if hasattr(node.fast, "step_measured") else "step",
+              "fast path (ecu.fastpath)", acc)
         _wrap(node._enc_fast, "encode", "TorqueCmd encode (dbc.codec)", acc)
     per: list[int] = []
     for k in range(int(tb.RECORD_S * 1000)):
@@ -81,10 +94,49 @@ def _replay(frames: dict[int, list[Any]], acc: dict[str, int] | None) -> tuple[i
     return sum(per), per
 
 
+def _interleaved(args: argparse.Namespace) -> None:
+    """Alternate fresh runs of this tree and `--against`, print median and range per tree."""
+    trees = {"this": SCRIPT_TREE, "against": Path(args.against).resolve()}
+    runs: dict[str, list[dict[str, float]]] = {k: [] for k in trees}
+    load0 = os.getloadavg()
+    for i in range(args.pairs):
+        order = list(trees) if i % 2 == 0 else list(reversed(trees))  # ABBA: drift cancels
+        for key in order:
+            out = subprocess.run(
+                [sys.executable, __file__, "--reps", str(args.reps), "--tree",
+                 str(trees[key]), "--json"], check=True, capture_output=True, text=True,
+                cwd="/", env={**os.environ, "PYTHONPATH": str(trees[key])}).stdout
+            runs[key].append(json.loads(out.splitlines()[-1]))
+    print(f"ECU 1 ms task, recorded traffic: {args.pairs} interleaved runs per tree "
+          f"(ABBA), best of {args.reps} replays each; median [min-max] over the runs")
+    for key, tree in trees.items():
+        print(f"  {key} = {tree}")
+    names = list(runs["this"][0])
+    print(f"  {'figure':44s} {'this':>22s} {'against':>22s} {'this/against':>12s}")
+    for name in names:
+        cells = []
+        for key in trees:
+            xs = [r.get(name, float("nan")) for r in runs[key]]
+            cells.append((statistics.median(xs), min(xs), max(xs)))
+        ratio = cells[0][0] / cells[1][0] if cells[1][0] else float("nan")
+        print(f"  {name:44s} " + " ".join(f"{m:7.1f} [{lo:5.1f}-{hi:5.1f}]"
+                                           for m, lo, hi in cells) + f" {ratio:12.3f}")
+    print(f"machine: {platform.machine()} {os.cpu_count()} CPUs, Python "
+          f"{platform.python_version()}, load avg before {load0[0]:.2f}, after "
+          f"{os.getloadavg()[0]:.2f} (shared box: compare only within one interleaved run)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--tree", help="tree whose code is measured (default: this script's)")
+    ap.add_argument("--json", action="store_true", help="print one JSON line of the figures")
+    ap.add_argument("--against", help="old tree: interleaved runs of both (see above)")
+    ap.add_argument("--pairs", type=int, default=5)
     args = ap.parse_args()
+    if args.against:
+        _interleaved(args)
+        return
     load0 = os.getloadavg()
     frames = tb.recording.__wrapped__()  # type: ignore[attr-defined]
     gc.collect()
@@ -102,6 +154,16 @@ def main() -> None:
     assert best is not None and plain is not None
     total, acc = best
     n = len(plain)
+    if args.json:
+        fig = {"with timers, total us/ms": total / n / 1e3}
+        fig.update({f"{k.split(' (')[0]} us/ms": v / n / 1e3 for k, v in acc.items()})
+        fig["rest of fast_step us/ms"] = (total - sum(acc.values())) / n / 1e3
+        plain.sort()
+        fig["no timers: instance CPU p50 us"] = plain[n // 2] / 1e3
+        fig["no timers: instance CPU p99 us"] = plain[int(0.99 * n)] / 1e3
+        fig["no timers: mean us/ms"] = sum(plain) / n / 1e3
+        print(json.dumps(fig))
+        return
     print(f"ECU 1 ms task, recorded traffic ({n} instances, best of {args.reps} replays): "
           f"{total / n / 1e3:.1f} us per ms with timers")
     for key, value in sorted(acc.items(), key=lambda kv: -kv[1]):

@@ -61,24 +61,38 @@ def frames(run_dir: Path) -> list[tuple[Decoded, int]]:
 
 
 def replay(mod: ModuleType, fr: list[tuple[Decoded, int]], net: object,
-           record: list[object] | None = None) -> float:
-    """Seconds inside on_frame over the run (a step per 1 ms boundary crossed, not timed)."""
+           record: list[object] | None = None) -> tuple[float, float, int]:
+    """Seconds inside on_frame and inside step over the run (a step per 1 ms boundary
+    crossed), and the number of steps. `record` gets per step the verdicts and, per group,
+    the values the node may use (group_values of the valid groups)."""
     sup = mod.Supervisor(mod.SupervisionParams.load(supervision.PARAMS_FILE), 0, net)
     on_frame = sup.on_frame
     step = sup.step
     clock = time.perf_counter_ns
     next_ms = 1_000_000
-    spent = 0
+    spent = spent_step = steps = 0
     for d, t in fr:
         while t >= next_ms:
+            t0 = clock()
             v = step(next_ms)
+            spent_step += clock() - t0
+            steps += 1
             if record is not None:
-                record.append(tuple((int(g), x.valid, int(x.reason)) for g, x in v.items()))
+                record.append(tuple((int(g), x.valid, int(x.reason),
+                                     sup.group_values(g) if x.valid else None)
+                                    for g, x in v.items()))
+                if hasattr(sup, "valid_values"):  # this session's shortcut for the node
+                    record.append(tuple(sup.valid_values))
             next_ms += 1_000_000
         t0 = clock()
         on_frame(d, t)
         spent += clock() - t0
-    return spent * 1e-9
+    return spent * 1e-9, spent_step * 1e-9, steps
+
+
+def _p99(xs: list[float]) -> float:
+    ys = sorted(xs)
+    return ys[min(len(ys) - 1, round(0.99 * (len(ys) - 1)))]
 
 
 def main() -> None:
@@ -96,17 +110,28 @@ def main() -> None:
         rec = {k: [] for k in mods}  # type: dict[str, list[object]]
         for k, mod in mods.items():
             replay(mod, fr, net, rec[k])
-        same = rec["current"] == rec[f"baseline {a.baseline}"]
-        print(f"verdicts identical at all {len(rec['current'])} steps: {same}")
+        cur = rec["current"]
+        # The current module also records valid_values after each step: it must equal the
+        # values of the valid groups (in Group order), and the rest must equal the baseline's.
+        if len(cur) == 2 * len(rec[f"baseline {a.baseline}"]):
+            shortcut_ok = all(cur[i + 1] == tuple(x[3] for x in cur[i])  # type: ignore[index]
+                              for i in range(0, len(cur), 2))
+            print(f"valid_values = values of the valid groups at every step: {shortcut_ok}")
+            cur = cur[::2]
+        same = cur == rec[f"baseline {a.baseline}"]
+        print(f"verdicts and usable values identical at all {len(cur)} steps: {same}")
     per: dict[str, list[float]] = {k: [] for k in mods}
+    per_step: dict[str, list[float]] = {k: [] for k in mods}
     for _ in range(a.rounds):
         for k, mod in mods.items():
-            per[k].append(replay(mod, fr, net) / len(fr) * 1e6)
+            t_frames, t_steps, steps = replay(mod, fr, net)
+            per[k].append(t_frames / len(fr) * 1e6)
+            per_step[k].append(t_steps / steps * 1e6)
     for k, xs in per.items():
-        xs.sort()
-        p99 = xs[min(len(xs) - 1, round(0.99 * (len(xs) - 1)))]
         print(f"{k}: {len(fr)} frames, µs per on_frame call median "
-              f"{statistics.median(xs):.2f}, p99 {p99:.2f} over {a.rounds} rounds")
+              f"{statistics.median(xs):.2f}, p99 {_p99(xs):.2f}; µs per step (1 ms) median "
+              f"{statistics.median(per_step[k]):.2f}, p99 {_p99(per_step[k]):.2f} "
+              f"over {a.rounds} rounds")
     print(f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus, "
           f"python {platform.python_version()}, load {os.getloadavg()[0]:.1f} (shared box)")
 

@@ -42,8 +42,10 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from dbc.paramfile import Spec, load_params
 from ecu.control.params import VehicleCalib, load_vehicle
@@ -137,6 +139,28 @@ class FastCommand:
     slip: tuple[float, ...]  # slip ratio per wheel, NaN when not computed this step
 
 
+_FC_SLOTS: tuple[Callable[[FastCommand, Any], None], ...] = tuple(
+    FastCommand.__dict__[f].__set__
+    for f in ("torque_nm", "enable", "handshake", "stale", "rejected_nonfinite", "slip"))
+
+
+def _fast_command(torque_nm: Quad, enable: tuple[bool, bool, bool, bool],
+                  handshake: tuple[Handshake, Handshake, Handshake, Handshake], stale: bool,
+                  rejected_nonfinite: int, slip: tuple[float, ...]) -> FastCommand:
+    """`FastCommand(...)` without the frozen dataclass's six object.__setattr__ calls (one
+    command per 1 ms, ~1 µs): the slot descriptors set the same fields (as dbc.codec's
+    `_decoded`), and the instance is as immutable as any other afterwards."""
+    c: FastCommand = object.__new__(FastCommand)
+    s_t, s_e, s_h, s_s, s_r, s_l = _FC_SLOTS
+    s_t(c, torque_nm)
+    s_e(c, enable)
+    s_h(c, handshake)
+    s_s(c, stale)
+    s_r(c, rejected_nonfinite)
+    s_l(c, slip)
+    return c
+
+
 _ZERO4: Quad = (0.0, 0.0, 0.0, 0.0)
 _NAN4 = (math.nan,) * 4
 _TMAX = DBC_TORQUE_MAX
@@ -174,6 +198,11 @@ class FastPath:
         self.veh = vehicle if vehicle is not None else load_vehicle()
         # Lateral wheel positions, computed once: the slip limiter needs them every 1 ms.
         self._wheel_y = tuple(y for _, y in self.veh.wheel_positions())
+        self._wheel_radius = self.veh.wheel_radius
+        # Products of parameters, formed once (the same floats as forming them per step).
+        self._target_drive = params.slip_target_fraction * params.slip_max_traction
+        self._target_brake = params.slip_target_fraction * params.slip_max_braking
+        self._dt_cap_ns = 2 * period_ns
         self.period_ns = period_ns
         self.cmd = [0.0, 0.0, 0.0, 0.0]
         self.phase = [Handshake.OFF] * 4
@@ -192,9 +221,25 @@ class FastPath:
     def step(self, out: ControlOutput | None, mode: ModeState,
              inverter_states: tuple[float | None, ...], now_ns: int,
              slip: SlipInputs | None = None) -> FastCommand:
+        if slip is None or len(slip.wheel_speed_radps) != 4:
+            return self.step_measured(out, mode, inverter_states, now_ns, None, 0.0, 0.0)
+        return self.step_measured(out, mode, inverter_states, now_ns, slip.wheel_speed_radps,
+                                  slip.vx_mps, slip.yaw_rate_radps)
+
+    def step_measured(self, out: ControlOutput | None, mode: ModeState,
+                      inverter_states: tuple[float | None, ...], now_ns: int,
+                      wheel_speeds: tuple[float, ...] | None, vx_mps: float,
+                      yaw_rate_radps: float) -> FastCommand:
+        """`step` with the slip inputs as plain values (`wheel_speeds` None: no slip
+        estimate): the node's 1 ms call, without building a SlipInputs per instance.
+
+        Hot path (every 1 ms): the slip ratios, the limit update and the steady-state
+        handshake test are written out here with the parameters read into locals, the same
+        expressions in the same order as `_slip_ratios`, `_update_limits` and `_handshake`
+        (which stay the readable reference; tests/test_ecu_fast_reference.py compares)."""
         p = self.p
         last = self._last_ns
-        dt_s = 0.0 if last is None else min(now_ns - last, 2 * self.period_ns) * 1e-9
+        dt_s = 0.0 if last is None else min(now_ns - last, self._dt_cap_ns) * 1e-9
         self._last_ns = now_ns
         fresh = out is not None and now_ns - out.computed_ns <= p.control_max_age_ns
         allowed = mode.torque_allowed
@@ -211,19 +256,72 @@ class FastPath:
                 rejected = sum(1 for x in req if not _finite(x))
                 req = tuple(x if _finite(x) else 0.0 for x in req)  # type: ignore[assignment]
                 self.nonfinite_total += rejected
-            targets = (_clip_t(req[0]), _clip_t(req[1]), _clip_t(req[2]), _clip_t(req[3]))
+            r0, r1, r2, r3 = req
+            # _clip_t, written out.
+            targets = (_TMAX if r0 > _TMAX else -_TMAX if r0 < -_TMAX else r0,
+                       _TMAX if r1 > _TMAX else -_TMAX if r1 < -_TMAX else r1,
+                       _TMAX if r2 > _TMAX else -_TMAX if r2 < -_TMAX else r2,
+                       _TMAX if r3 > _TMAX else -_TMAX if r3 < -_TMAX else r3)
         step_max = (p.torque_rate_limit_nmps if follow else p.safe_ramp_rate_nmps) * dt_s
-        slips = self._slips(slip)
-        if slips is not None:
-            self._update_limits(slips, dt_s)
+        cmd = self.cmd
+        drive, brake = self.limit_drive, self.limit_brake
+        slips: tuple[float, ...] = _NAN4
+        if (wheel_speeds is not None and _finite(vx_mps) and _finite(yaw_rate_radps)
+                and _finite(wheel_speeds[0]) and _finite(wheel_speeds[1])
+                and _finite(wheel_speeds[2]) and _finite(wheel_speeds[3])):
+            # _slip_ratios, then _update_limits, written out.
+            r = self._wheel_radius
+            v_eps = p.slip_speed_eps_mps
+            y0, y1, y2, y3 = self._wheel_y
+            v_w = vx_mps - y0 * yaw_rate_radps
+            rw = r * wheel_speeds[0]
+            a, b = abs(v_w), abs(rw)
+            lam0 = (rw - v_w) / (a if a > b and a > v_eps else b if b > v_eps else v_eps)
+            v_w = vx_mps - y1 * yaw_rate_radps
+            rw = r * wheel_speeds[1]
+            a, b = abs(v_w), abs(rw)
+            lam1 = (rw - v_w) / (a if a > b and a > v_eps else b if b > v_eps else v_eps)
+            v_w = vx_mps - y2 * yaw_rate_radps
+            rw = r * wheel_speeds[2]
+            a, b = abs(v_w), abs(rw)
+            lam2 = (rw - v_w) / (a if a > b and a > v_eps else b if b > v_eps else v_eps)
+            v_w = vx_mps - y3 * yaw_rate_radps
+            rw = r * wheel_speeds[3]
+            a, b = abs(v_w), abs(rw)
+            lam3 = (rw - v_w) / (a if a > b and a > v_eps else b if b > v_eps else v_eps)
+            slips = lams = (lam0, lam1, lam2, lam3)
+            peak = p.motor_peak_torque_nm
+            target_drive = self._target_drive
+            target_brake = self._target_brake
+            gain = p.slip_gain_nm
+            rise = p.slip_recovery_rate_nmps * dt_s
+            for i in range(4):
+                lam = lams[i]
+                applied = abs(cmd[i])
+                if lam > target_drive:
+                    x = drive[i]
+                    x = (applied if applied < x else x) - gain * (lam - target_drive)
+                    drive[i] = x if x > 0.0 else 0.0  # max(0.0, x)
+                else:
+                    x = drive[i] + rise
+                    drive[i] = x if x < peak else peak  # min(peak, x)
+                if lam < -target_brake:
+                    x = brake[i]
+                    x = (applied if applied < x else x) - gain * (-lam - target_brake)
+                    brake[i] = x if x > 0.0 else 0.0
+                else:
+                    x = brake[i] + rise
+                    brake[i] = x if x < peak else peak
         else:
             self.slip_unavailable += 1
-        cmd = self.cmd
         phase = self.phase
-        drive, brake = self.limit_drive, self.limit_brake
         for i in range(4):
             excluded = mask >> i & 1
-            running = self._handshake(i, allowed and not excluded, inverter_states[i])
+            wanted = allowed and not excluded
+            if phase[i] is _RUNNING and wanted and inverter_states[i] == INV_RUN:
+                running = True  # the handshake's steady state, without the call
+            else:
+                running = self._handshake(i, wanted, inverter_states[i])
             if excluded or not running:
                 # A lost or not-yet-running inverter ignores the request: hold it at zero so
                 # torque resumes through the rate limit once it runs.
@@ -233,14 +331,15 @@ class FastPath:
             c = cmd[i] + (step_max if delta > step_max else -step_max if delta < -step_max
                           else delta)
             cmd[i] = drive[i] if c > drive[i] else -brake[i] if c < -brake[i] else c
-        ph = (phase[0], phase[1], phase[2], phase[3])
-        return FastCommand(
+        ph0, ph1, ph2, ph3 = phase
+        return _fast_command(
             (cmd[0], cmd[1], cmd[2], cmd[3]),
-            (ph[0] >= _ENABLING, ph[1] >= _ENABLING, ph[2] >= _ENABLING, ph[3] >= _ENABLING),
-            ph, not fresh, rejected, slips if slips is not None else _NAN4,
+            (ph0 >= _ENABLING, ph1 >= _ENABLING, ph2 >= _ENABLING, ph3 >= _ENABLING),
+            (ph0, ph1, ph2, ph3), not fresh, rejected, slips,
         )
 
     def _slips(self, s: SlipInputs | None) -> tuple[float, ...] | None:
+        """Reference form of the slip estimate of `step_measured` (tests compare)."""
         if s is None or len(s.wheel_speed_radps) != 4:
             return None
         ws = s.wheel_speed_radps
@@ -251,7 +350,8 @@ class FastPath:
                             s.yaw_rate_radps, self.p.slip_speed_eps_mps)
 
     def _update_limits(self, slips: tuple[float, ...], dt_s: float) -> None:
-        """Cut a wheel's limit at once when its slip passes the target, else re-open it."""
+        """Cut a wheel's limit at once when its slip passes the target, else re-open it
+        (reference form of the update written out in `step_measured`; tests compare)."""
         p = self.p
         peak = p.motor_peak_torque_nm
         target_drive = p.slip_target_fraction * p.slip_max_traction

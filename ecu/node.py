@@ -46,7 +46,7 @@ from dbc.errors import ConfigError
 from dbc.network import Network, load
 from dbc.paramfile import Spec, load_params
 from ecu.budgets import FAST_TASK, SLOW_TASK
-from ecu.fastpath import NODE_PARAMS, FastCommand, FastPath, FastPathParams, Handshake, SlipInputs
+from ecu.fastpath import NODE_PARAMS, FastCommand, FastPath, FastPathParams, Handshake
 from ecu.modes import EcuMode, ModeMachine, ModeState, Warn, excluded_wheels
 from ecu.plausibility import ImuMonitor, PlausibilityParams, PlausReason
 from ecu.supervision import (
@@ -80,6 +80,7 @@ DEG = math.pi / 180.0
 _NAN4 = (math.nan, math.nan, math.nan, math.nan)
 _BRK_RELEASE, _BRK_BLENDED, _BRK_FRICTION_ONLY, _BRK_EMERGENCY = 0, 1, 2, 3
 _U16 = 65535
+_perf_counter_ns = time.perf_counter_ns
 _PAGE_SIZE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 
 
@@ -147,6 +148,7 @@ class EcuNode:
         self._enc_fast = Encoder(self.net, node="ECU")
         self._enc_slow = Encoder(self.net, node="ECU")
         self.sup = Supervisor(sup_params or SupervisionParams.load(), start_ns, self.net)
+        self._valid_values = self.sup.valid_values  # refreshed in place by sup.step()
         self.imu_monitor = ImuMonitor(PlausibilityParams.load())  # ecu/plausibility.py
         self.modes = ModeMachine(start_ns, self.params.startup_grace_ns,
                                  self.params.limp_torque_factor)
@@ -244,11 +246,22 @@ class EcuNode:
         fast = self.fast
         mode = self.modes.step(verdicts, sup.bus_silent(release_ns),
                                fast.fresh(out, release_ns), release_ns)
-        group_values = sup.group_values
-        states = tuple(
-            vals["State"] if verdicts[g].valid and (vals := group_values(g)) is not None
-            else None for g in INVERTER_GROUPS)
-        cmd = fast.step(out, mode, states, release_ns, self._slip_inputs(out))
+        # Inputs of the fast path from the valid groups only (sup.valid_values: the last
+        # accepted values of each group whose verdict of this step is valid, else None).
+        vv = self._valid_values
+        s0, s1, s2, s3 = vv[4], vv[5], vv[6], vv[7]  # Group.INV_FL..INV_RR
+        states = (None if s0 is None else s0["State"], None if s1 is None else s1["State"],
+                  None if s2 is None else s2["State"], None if s3 is None else s3["State"])
+        ws = vv[3]  # Group.WHEEL_SPEEDS
+        imu = vv[0]  # Group.IMU
+        if out is not None and ws is not None and imu is not None:
+            # Slip limiting: measured wheel speeds and yaw rate, the 10 ms task's v_x.
+            cmd = fast.step_measured(
+                out, mode, states, release_ns,
+                (ws["WhlSpd_FL"], ws["WhlSpd_FR"], ws["WhlSpd_RL"], ws["WhlSpd_RR"]),
+                out.diag.vx_est_mps, imu["YawRate"])
+        else:
+            cmd = fast.step_measured(out, mode, states, release_ns, None, 0.0, 0.0)
         self.last_command = cmd
         t = cmd.torque_nm
         e = cmd.enable
@@ -257,9 +270,13 @@ class EcuNode:
         values["TrqReq_FL"], values["TrqReq_FR"], values["TrqReq_RL"], values["TrqReq_RR"] = t
         values["Enable_FL"], values["Enable_FR"] = int(e[0]), int(e[1])
         values["Enable_RL"], values["Enable_RR"] = int(e[2]), int(e[3])
-        self._send(self._enc_fast.encode("ECU_TorqueCmd", values, now_ns=release_ns))
+        try:  # _send, written out
+            bus.send(self._enc_fast.encode("ECU_TorqueCmd", values, now_ns=release_ns),
+                     timeout=0.0)
+        except can.CanError:
+            self.tx_errors += 1
         pos = self._tx_pos
-        self._tx_ring[pos] = time.perf_counter_ns()
+        self._tx_ring[pos] = _perf_counter_ns()
         pos += 1
         self._tx_pos = 0 if pos == len(self._tx_ring) else pos
         self.tx_count += 1
@@ -268,19 +285,6 @@ class EcuNode:
             for _ in range(min(len(outbox), self._tx_max)):
                 self._send(outbox.popleft())
         self.fast_cycles += 1
-
-    def _slip_inputs(self, out: ControlOutput | None) -> SlipInputs | None:
-        """Measured wheel speeds and yaw rate (newest valid frames) with the 10 ms task's
-        v_x estimate, for the fast path's slip limiter; None when one of them is missing."""
-        v = self.verdicts
-        if out is None or not (v[Group.WHEEL_SPEEDS].valid and v[Group.IMU].valid):
-            return None
-        ws = self.sup.group_values(Group.WHEEL_SPEEDS)
-        imu = self.sup.group_values(Group.IMU)
-        if ws is None or imu is None:
-            return None
-        return SlipInputs((ws["WhlSpd_FL"], ws["WhlSpd_FR"], ws["WhlSpd_RL"], ws["WhlSpd_RR"]),
-                          out.diag.vx_est_mps, imu["YawRate"])
 
     def _send(self, msg: can.Message) -> None:
         try:

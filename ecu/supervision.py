@@ -216,13 +216,16 @@ def _group_defs(p: SupervisionParams) -> tuple[_GroupDef, ...]:
 class _MsgState:
     """Timeout and E2E bookkeeping of one message."""
 
-    __slots__ = ("bad_run", "bad_since_ok", "last_ok_ns", "name", "reason", "timeout_ns",
+    __slots__ = ("bad_run", "bad_since_ok", "deadline_ns", "name", "reason", "timeout_ns",
                  "timeouts", "was_timed_out")
 
     def __init__(self, name: str, timeout_ns: int, start_ns: int) -> None:
         self.name = name
         self.timeout_ns = timeout_ns
-        self.last_ok_ns = start_ns
+        # Time of the last usable frame (start_ns before the first) + timeout_ns, formed per
+        # usable frame instead of per message per 1 ms step (integers: `now - last_ok >
+        # timeout` is `now > deadline` exactly).
+        self.deadline_ns = start_ns + timeout_ns
         self.bad_run = 0  # consecutive rejected frames
         self.bad_since_ok = 0
         self.timeouts = 0  # entries into timeout
@@ -231,11 +234,13 @@ class _MsgState:
 
 
 class _GroupState:
-    __slots__ = ("bits", "checks", "d", "fault", "good_run", "implausible", "implausible_run",
-                 "invalidated", "last_ns", "last_values", "latched", "msgs", "reason")
+    __slots__ = ("bits", "checks", "d", "extra_msg", "fault", "good_run", "group", "implausible",
+                 "implausible_run", "invalidated", "last_ns", "last_values", "latched", "msg",
+                 "msgs", "reason")
 
     def __init__(self, d: _GroupDef) -> None:
         self.d = d
+        self.group = d.group
         # The definition as plain tuples for the per-frame check (no attribute lookups).
         self.bits = d.valid_bits
         self.fault = (d.fault_signal, d.fault_value) if d.fault_signal is not None else None
@@ -249,6 +254,8 @@ class _GroupState:
         self.latched = SupReason.NOT_YET_VALID
         self.reason = SupReason.NOT_YET_VALID
         self.msgs: tuple[_MsgState, ...] = ()
+        self.msg: _MsgState  # msgs[0] and msgs[1] or None, set with msgs by the Supervisor
+        self.extra_msg: _MsgState | None = None
         # Set by invalidate(): a model-based verdict (ecu/plausibility.py), never recovers.
         self.invalidated = False
 
@@ -283,8 +290,31 @@ class Supervisor:
             self._by_msg.setdefault(d.message, []).append(self._groups[d.group])
         for gs in self._groups.values():
             gs.msgs = tuple(self._msgs[n] for n in (gs.d.message, *gs.d.extra_messages))
+            if len(gs.msgs) > 2:
+                raise AssertionError("step() supervises at most one extra message per group")
+            # step() reads the (at most two) messages without a loop.
+            gs.msg = gs.msgs[0]
+            gs.extra_msg = gs.msgs[1] if len(gs.msgs) == 2 else None
         self._msg_list = tuple(self._msgs.values())
         self._group_list = tuple(self._groups.values())
+        if [gs.group for gs in self._group_list] != list(Group):
+            raise AssertionError("group definitions must be in Group order (valid_values)")
+        # Per received message name, one lookup: (its state, the group state when it is the
+        # primary message of exactly one group, all its groups or None for a timeout-only
+        # message such as INV_x_Status2).
+        self._rx: dict[str, tuple[_MsgState, _GroupState | None, tuple[_GroupState, ...] | None]]
+        self._rx = {}
+        for name, ms in self._msgs.items():
+            gl = self._by_msg.get(name)
+            self._rx[name] = (ms, gl[0] if gl is not None and len(gl) == 1 else None,
+                              tuple(gl) if gl is not None else None)
+        # The verdicts step() returned last: the same dict again while no group's reason
+        # changes (nobody mutates it; the node hands it to the 10 ms task by reference).
+        self._verdicts: dict[Group, GroupVerdict] | None = None
+        # Values of each group's last accepted frame while the group is valid, else None,
+        # indexed by Group; refreshed in place by step() (read by the 1 ms task after it).
+        self._valid_values: list[dict[str, float] | None] = [None] * len(self._group_list)
+        self._e2e_limit = params.e2e_error_limit
         self._last_any_ok_ns = start_ns
         self._extra_values: dict[str, dict[str, float]] = {}
         self.implausible_frames = 0
@@ -317,30 +347,30 @@ class Supervisor:
     def on_frame(self, d: Decoded, now_ns: int) -> bool:
         """Account one decoded frame; True if its values were accepted for use."""
         name = d.name
-        ms = self._msgs.get(name)
-        if ms is None:
+        entry = self._rx.get(name)
+        if entry is None:
             return False  # not an input of the ECU (e.g. its own frames echoed)
+        ms, single, groups = entry
         e = d.e2e
         # Identity tests, not E2EStatus.usable: enum hashing is slow and this runs per frame.
         if e is not None and e is not _OK and e is not _OK_SOME_LOST and e is not _INITIAL:
             if e is _CRC or e is _SEQ or e is _REP:
                 ms.bad_run += 1
                 ms.bad_since_ok += 1
-                for gs in self._by_msg.get(name, ()):
+                for gs in groups or ():
                     gs.good_run = 0
             return False
-        ms.last_ok_ns = now_ns
+        ms.deadline_ns = now_ns + ms.timeout_ns
         ms.bad_run = 0
         ms.bad_since_ok = 0
         self._last_any_ok_ns = now_ns
-        groups = self._by_msg.get(name)
+        if single is not None:  # every message but SNS_DriverInput and INV_x_Status2
+            return self._check_group(single, d.values, now_ns)
         if groups is None:
             # Timeout-only message of a group (e.g. INV_x_Status2): keep its newest values.
             self._extra_values[name] = d.values
             return True
         values = d.values
-        if len(groups) == 1:  # every message but SNS_DriverInput
-            return self._check_group(groups[0], values, now_ns)
         accepted = True
         for gs in groups:
             if not self._check_group(gs, values, now_ns):
@@ -404,28 +434,25 @@ class Supervisor:
     def step(self, now_ns: int) -> dict[Group, GroupVerdict]:
         """Verdict per group at `now_ns` (call once per cycle, after the frames)."""
         ok = _R_OK
-        e2e_limit = self.params.e2e_error_limit
+        e2e_limit = self._e2e_limit
         for ms in self._msg_list:
-            r = ok
-            if now_ns - ms.last_ok_ns > ms.timeout_ns:
-                r = _R_E2E if ms.bad_since_ok > 0 else _R_TIMEOUT
+            if now_ns > ms.deadline_ns:  # more than timeout_ns since the last usable frame
+                ms.reason = _R_E2E if ms.bad_since_ok > 0 else _R_TIMEOUT
                 if not ms.was_timed_out:
                     ms.was_timed_out = True
                     ms.timeouts += 1
             else:
                 ms.was_timed_out = False
-                if ms.bad_run >= e2e_limit:
-                    r = _R_E2E
-            ms.reason = r
-        out: dict[Group, GroupVerdict] = {}
-        for gs in self._group_list:
-            reason = ok
-            for ms in gs.msgs:
-                if ms.reason is not ok:
-                    reason = ms.reason
-                    break
+                ms.reason = _R_E2E if ms.bad_run >= e2e_limit else ok
+        changed = self._verdicts is None
+        valid = self._valid_values
+        for k, gs in enumerate(self._group_list):  # in Group order
+            # The first message reason that is not OK, in gs.msgs order.
+            reason = gs.msg.reason
+            if reason is ok and (extra := gs.extra_msg) is not None:
+                reason = extra.reason
             if gs.invalidated:
-                reason = SupReason.IMPLAUSIBLE
+                reason = _R_IMPLAUSIBLE
             elif reason is not ok:
                 # A stream fault forces the recovery count to start again.
                 gs.good_run = 0
@@ -433,9 +460,15 @@ class Supervisor:
                     gs.latched = _R_NOT_YET
             else:
                 reason = gs.latched
-            gs.reason = reason
-            out[gs.d.group] = _VERDICT[reason]
-        return out
+            if reason is not gs.reason:
+                changed = True
+                gs.reason = reason
+            valid[k] = gs.last_values if reason is ok else None
+        if changed:
+            # A new dict only when a verdict changed: the one handed out before is never
+            # mutated (the 10 ms task may be reading it).
+            self._verdicts = {gs.group: _VERDICT[gs.reason] for gs in self._group_list}
+        return self._verdicts  # type: ignore[return-value]
 
     def invalidate(self, group: Group) -> None:
         """Hold `group` IMPLAUSIBLE from the next step() on until restart: the verdict of a
@@ -457,6 +490,13 @@ class Supervisor:
 
     def group_values(self, group: Group) -> dict[str, float] | None:
         return self._groups[group].last_values
+
+    @property
+    def valid_values(self) -> list[dict[str, float] | None]:
+        """Per group (indexed by `Group`): the last accepted values when the group's verdict
+        of the last step() was valid, else None. Refreshed in place by every step(), so only
+        the thread that calls step() may read it (the 1 ms task: the fast path's inputs)."""
+        return self._valid_values
 
     def timeouts(self) -> int:
         """Entries into timeout over all supervised messages."""
