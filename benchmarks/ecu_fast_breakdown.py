@@ -24,6 +24,18 @@ this script's own measurement), and prints per tree the median and range over th
 each figure (the host's speed drifts between minutes: only interleaved runs compare).
 
     python benchmarks/ecu_fast_breakdown.py [--reps 3] [--against /tmp/old --pairs 5]
+
+`--realtime S`: instead of the replay, the wall/CPU split of the task *in real time*: runs
+benchmarks/ecu_miss_anatomy.py for S seconds (real-time runner, SCHED_FIFO, plant double in
+a second process; its own report first) with its recorder extended by the thread's
+voluntary context switches and the wall and CPU time spent inside the bus's recv/send
+calls, and prints, per class of instance (no context switch, voluntary switches only =
+blocked on the interpreter lock / a futex / poll, involuntary = preempted, a 10 ms
+instance overlapping), wall and CPU p50, the gap wall − CPU p50/p99 and the bus I/O wall
+and gap. The CPU window encloses the wall window (two clock reads, ~1.3 µs), so a gap of
+about −1 µs means none.
+
+    python benchmarks/ecu_fast_breakdown.py --realtime 10 [anatomy options]
 """
 
 from __future__ import annotations
@@ -126,7 +138,90 @@ def _interleaved(args: argparse.Namespace) -> None:
           f"{os.getloadavg()[0]:.2f} (shared box: compare only within one interleaved run)")
 
 
+def _realtime(seconds: float, anatomy_args: list[str]) -> None:
+    """The wall/CPU split in real time (see the module docstring)."""
+    import resource
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import ecu_miss_anatomy as anatomy
+
+    ru_thread = anatomy.RUSAGE_THREAD
+    store: dict[str, Any] = {}
+
+    class IoRecorder(anatomy.Recorder):
+        def __init__(self, node: EcuNode, clock: Any, n: int) -> None:
+            super().__init__(node, clock, n)
+            self.nvcsw = [0] * n
+            self.io_wall = [0] * n
+            self.io_cpu = [0] * n
+            self.io_w = self.io_c = 0
+            recv, send = node.bus.recv, node.bus.send
+
+            def timed_recv(*a: Any, **k: Any) -> Any:
+                t0, c0 = time.perf_counter_ns(), CLOCK()
+                try:
+                    return recv(*a, **k)
+                finally:
+                    self.io_w += time.perf_counter_ns() - t0
+                    self.io_c += CLOCK() - c0
+
+            def timed_send(*a: Any, **k: Any) -> Any:
+                t0, c0 = time.perf_counter_ns(), CLOCK()
+                try:
+                    return send(*a, **k)
+                finally:
+                    self.io_w += time.perf_counter_ns() - t0
+                    self.io_c += CLOCK() - c0
+
+            node.bus.recv, node.bus.send = timed_recv, timed_send  # type: ignore[method-assign]
+            store["rec"] = self
+
+        def fast_step(self, release_ns: int) -> None:
+            i = self.n
+            self.io_w = self.io_c = 0
+            v0 = resource.getrusage(ru_thread).ru_nvcsw
+            super().fast_step(release_ns)
+            if i < len(self.rel):
+                self.nvcsw[i] = resource.getrusage(ru_thread).ru_nvcsw - v0
+                self.io_wall[i], self.io_cpu[i] = self.io_w, self.io_c
+
+    anatomy.Recorder = IoRecorder  # type: ignore[misc, assignment]
+    sys.argv = [anatomy.__file__, "--seconds", str(seconds), *anatomy_args]
+    anatomy.main()
+    rec = store["rec"]
+    idx = range(1000, rec.n)  # the anatomy's warm-up second dropped, as in its report
+
+    def pct(xs: list[int], q: float) -> float:
+        ys = sorted(xs)
+        return ys[min(len(ys) - 1, int(q * len(ys)))] / 1e3 if ys else float("nan")
+
+    classes = {
+        "no context switch": [i for i in idx if not rec.slow_overlap[i]
+                              and rec.nivcsw[i] == 0 and rec.nvcsw[i] == 0],
+        "voluntary switches only (blocked)": [i for i in idx if not rec.slow_overlap[i]
+                                              and rec.nivcsw[i] == 0 and rec.nvcsw[i] > 0],
+        "involuntary switch (preempted)": [i for i in idx if not rec.slow_overlap[i]
+                                           and rec.nivcsw[i] > 0],
+        "a 10 ms instance overlapping": [i for i in idx if rec.slow_overlap[i]],
+        "all": list(idx),
+    }
+    print("wall/CPU split of the 1 ms task in real time (us):")
+    for name, ix in classes.items():
+        wall = [rec.end[i] - rec.start[i] for i in ix]
+        gap = [rec.end[i] - rec.start[i] - rec.cpu[i] for i in ix]
+        io_gap = [rec.io_wall[i] - rec.io_cpu[i] for i in ix]
+        print(f"  {name:36s} n {len(ix):6d}  wall p50 {pct(wall, .5):6.1f}  cpu p50 "
+              f"{pct([rec.cpu[i] for i in ix], .5):6.1f}  gap p50/p99 {pct(gap, .5):6.1f}/"
+              f"{pct(gap, .99):7.1f}  bus recv+send wall p50 "
+              f"{pct([rec.io_wall[i] for i in ix], .5):6.1f}, gap p50/p99 "
+              f"{pct(io_gap, .5):6.1f}/{pct(io_gap, .99):7.1f}")
+
+
 def main() -> None:
+    if "--realtime" in sys.argv[:-1]:
+        k = sys.argv.index("--realtime")
+        _realtime(float(sys.argv[k + 1]), sys.argv[1:k] + sys.argv[k + 2:])
+        return
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--tree", help="tree whose code is measured (default: this script's)")
