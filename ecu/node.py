@@ -148,7 +148,6 @@ class EcuNode:
         self._enc_fast = Encoder(self.net, node="ECU")
         self._enc_slow = Encoder(self.net, node="ECU")
         self.sup = Supervisor(sup_params or SupervisionParams.load(), start_ns, self.net)
-        self._valid_values = self.sup.valid_values  # refreshed in place by sup.step()
         self.imu_monitor = ImuMonitor(PlausibilityParams.load())  # ecu/plausibility.py
         self.modes = ModeMachine(start_ns, self.params.startup_grace_ns,
                                  self.params.limp_torque_factor)
@@ -248,7 +247,7 @@ class EcuNode:
                                fast.fresh(out, release_ns), release_ns)
         # Inputs of the fast path from the valid groups only (sup.valid_values: the last
         # accepted values of each group whose verdict of this step is valid, else None).
-        vv = self._valid_values
+        vv = sup.valid_values  # read per instance: stays right if self.sup is replaced
         s0, s1, s2, s3 = vv[4], vv[5], vv[6], vv[7]  # Group.INV_FL..INV_RR
         states = (None if s0 is None else s0["State"], None if s1 is None else s1["State"],
                   None if s2 is None else s2["State"], None if s3 is None else s3["State"])
