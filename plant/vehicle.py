@@ -24,7 +24,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 
-from dbc.errors import HilError
+import numpy as np
+
+from dbc.errors import ConfigError, HilError
+from plant import vehicle_kernel as vk
 from plant.motor import MotorModel
 from plant.road import Road, UniformMu
 from plant.tyre import TyreModel, make_tyre
@@ -80,6 +83,7 @@ TRUTH_COLUMNS: tuple[str, ...] = (
 AUX_AX, AUX_AY, AUX_DELTA_F, AUX_DELTA_R = 0, 1, 2, 3
 AUX_FZ, AUX_FT, AUX_FS, AUX_SLIP, AUX_ALPHA = 4, 8, 12, 16, 20  # +wheel index
 N_AUX = 24
+assert len(TRUTH_COLUMNS) == vk.N_ROW and vk.N_AUX == N_AUX and vk.N_STATES == N_STATES
 
 
 class PlantInputError(HilError):
@@ -314,6 +318,11 @@ class VehicleModel:
         return dx
 
 
+# Module-level names of the kernels: one global look-up per call instead of two.
+_kernel_step = vk.step
+_kernel_truth_now = vk.truth_now
+
+
 class _DelayLine:
     """Pure delay of a held (piecewise-constant) 4-vector: value requested at t − delay."""
 
@@ -342,16 +351,23 @@ class Vehicle:
     Integration: one right-hand-side evaluation per step; Adams-Bashforth 2 for the body,
     actuator and tyre-lag states, linearly implicit Euler for the stiff wheel speeds
     (docs/plant.md explains the choice and its measured accuracy and stability).
+
+    `compiled=True` (the default) runs the step and the truth evaluation as the numba
+    kernels of plant/vehicle_kernel.py, bitwise identical to the Python code that
+    `compiled=False` runs (the tests' oracle). `x` is a list of floats either way; treat it
+    as read-only (assign a new list to change the state: the kernel owns a copy).
     """
 
     def __init__(self, params: VehicleParams, tyre_kind: str = "pac2002",
-                 road: Road | None = None, tyre: TyreModel | None = None) -> None:
+                 road: Road | None = None, tyre: TyreModel | None = None, *,
+                 compiled: bool = True) -> None:
         self.params = params
         self.tyre = tyre if tyre is not None else make_tyre(tyre_kind)
         self.model = VehicleModel(params, self.tyre)
         self.road: Road = road if road is not None else UniformMu(1.0)
         self._brake_delay = _DelayLine(params.brake.dead_time)
-        self.x: list[float] = [0.0] * N_STATES
+        self.compiled = compiled
+        self._x: list[float] = [0.0] * N_STATES
         self.t_s = 0.0
         self.wheel_lift_count = 0
         self._steer = 0.0
@@ -368,7 +384,35 @@ class Vehicle:
                         w.rolling_resistance * w.wheel_radius, params.motor.reduction_ratio)
         self._start: tuple[float, list[float], list[float], float,
                            Sequence[float], Sequence[float]] | None = None
+        self._veps = params.wheel.slip_speed_eps
+        # The kernels' state: one work array (state, AB2 history, held inputs, truth rows;
+        # vehicle_kernel.W_*) and the constants packed once; views for the Python side.
+        self._w = np.zeros(vk.N_WORK)
+        if compiled:
+            try:
+                self._c = vk.pack_constants(self.model, self._step_k)
+            except TypeError as exc:
+                raise ConfigError(f"plant: {exc} (compiled tyres: pac2002, dugoff); use "
+                                  "Vehicle(..., compiled=False) for this tyre") from exc
+        self._xv = self._w[vk.W_X:vk.W_X + N_STATES]
+        self._xn = self._w[vk.W_XN:vk.W_XN + N_STATES]
+        self._row_start = self._w[vk.W_ROW_START:vk.W_ROW_START + vk.N_ROW]
+        self._row_now = self._w[vk.W_ROW_NOW:vk.W_ROW_NOW + vk.N_ROW]
+        self._x_given: list[float] | None = None
         self.reset()
+
+    @property
+    def x(self) -> list[float]:
+        """The state in `S` order [SI units], plain floats."""
+        return self._x
+
+    @x.setter
+    def x(self, value: list[float]) -> None:
+        self._x = value
+        if self.compiled:
+            self._xv[:] = value
+            # Its items may be ints or numpy floats, which the reference's rows pass on.
+            self._x_given = value
 
     def reset(self, speed_mps: float = 0.0, x_m: float = 0.0, y_m: float = 0.0,
               psi_rad: float = 0.0, t_s: float = 0.0) -> None:
@@ -395,9 +439,16 @@ class Vehicle:
         self._tm = (0.0, 0.0, 0.0, 0.0)
         self._tb = (0.0, 0.0, 0.0, 0.0)
         self._mu = self._mu_under_wheels()
+        if self.compiled:
+            w = self._w
+            w[vk.W_HELD:vk.W_HELD + 8] = 0.0
+            w[vk.W_HELD + 8:vk.W_HELD + 12] = self._mu
+            w[vk.W_STEER] = 0.0
+            w[vk.W_DT_PREV] = 0.0
+            w[vk.W_HAS_PREV] = 0.0
 
     def _mu_under_wheels(self) -> tuple[float, float, float, float]:
-        x = self.x
+        x = self._x
         road = self.road
         if isinstance(road, UniformMu):
             return (road.mu,) * 4
@@ -422,7 +473,22 @@ class Vehicle:
             self._reject(inputs, dt_s)
         tb = self._brake_delay.push_and_read(inputs.t_s, tb_req)
         mu = self._mu_under_wheels()
-        x = self.x
+        x = self._x
+        if self.compiled:
+            status = _kernel_step(self._w, self._c, steer, dt_s, tm[0], tm[1], tm[2], tm[3],
+                                  tb[0], tb[1], tb[2], tb[3], mu[0], mu[1], mu[2], mu[3])
+            if status:
+                self.wheel_lift_count += status & 7
+                if status & vk.STEP_REFUSED:
+                    self._refuse(self._xn.tolist())
+            self._steer = steer
+            self._tm = tm
+            self._tb = tb
+            self._mu = mu
+            self._start = (self.t_s, x, x, steer, tm, mu)  # the aux stays in the kernel
+            self._x = self._xv.tolist()
+            self.t_s += dt_s
+            return
         stiff = [0.0] * 8
         aux = [0.0] * N_AUX
         f = self.model.derivatives(x, steer, tm, tb, mu, stiff, aux)
@@ -465,18 +531,21 @@ class Vehicle:
             if fz <= 0.0:
                 self.wheel_lift_count += 1
         if not math.isfinite(sum(x_new)):
-            bad = [S(i).name for i, v in enumerate(x_new) if not math.isfinite(v)]
-            raise PlantStateError(f"plant step at t = {self.t_s:.6f} s: state {bad[0]} would "
-                                  "become non-finite; step refused")
+            self._refuse(x_new)
         self._steer = steer
         self._tm = tm
         self._tb = tb
         self._mu = mu
         self._start = (self.t_s, x, aux, steer, tm, mu)
-        self.x = x_new
+        self._x = x_new
         self.t_s += dt_s
         self._f_prev = f
         self._dt_prev = dt_s
+
+    def _refuse(self, x_new: list[float]) -> None:
+        bad = [S(i).name for i, v in enumerate(x_new) if not math.isfinite(v)]
+        raise PlantStateError(f"plant step at t = {self.t_s:.6f} s: state {bad[0]} would "
+                              "become non-finite; step refused")
 
     def _lag_factors(self, dt_s: float) -> tuple[float, float]:
         """exp(−dt/τ) of the motor and brake lags, cached for the last step size."""
@@ -504,18 +573,25 @@ class Vehicle:
 
     def wheel_lifted(self) -> tuple[bool, bool, bool, bool]:
         """Which wheels have lost ground contact at the current state (Fz clipped to 0)."""
+        if self.compiled:
+            _kernel_truth_now(self._w, self._c)
+            fz = self._row_now.tolist()[25:29]  # the fz_*_n columns
+            return (fz[0] <= 0.0, fz[1] <= 0.0, fz[2] <= 0.0, fz[3] <= 0.0)
         aux = self._aux_now()
         lifted = [aux[AUX_FZ + i] <= 0.0 for i in range(4)]
         return (lifted[0], lifted[1], lifted[2], lifted[3])
 
     def _aux_now(self) -> list[float]:
         aux = [0.0] * N_AUX
-        self.model.derivatives(self.x, self._steer, self._tm, self._tb, self._mu, None, aux)
+        self.model.derivatives(self._x, self._steer, self._tm, self._tb, self._mu, None, aux)
         return aux
 
     def truth_row(self) -> tuple[float, ...]:
         """The current truth in `TRUTH_COLUMNS` order (costs one right-hand-side evaluation)."""
-        return self._row(self.t_s, self.x, self._aux_now(), self._steer, self._mu)
+        if self.compiled:
+            _kernel_truth_now(self._w, self._c)
+            return self._finish_row(self._row_now, self.t_s, self._x, self._steer, self._mu)
+        return self._row(self.t_s, self._x, self._aux_now(), self._steer, self._mu)
 
     def step_start_truth_row(self) -> tuple[float, ...]:
         """Truth at the start of the last step (time t_s − dt_s, with that step's inputs),
@@ -523,7 +599,28 @@ class Vehicle:
         if self._start is None:
             return self.truth_row()
         t, x, aux, steer, _tm, mu = self._start
+        if self.compiled:
+            return self._finish_row(self._row_start, t, x, steer, mu)
         return self._row(t, x, aux, steer, mu)
+
+    def _finish_row(self, row: np.ndarray, t_s: float, x: list[float], steer: float,
+                    mu: Sequence[float]) -> tuple[float, ...]:
+        """A kernel's truth row as `_row` returns it: plain floats, with the columns taken
+        from the Python objects as `_row` does (t_s, steering, μ keep their type) and beta
+        with CPython's math.hypot (its own algorithm, not libm's) and math.atan2."""
+        r = row.tolist()
+        vx = x[S.VX]
+        vy = x[S.VY]
+        speed = math.hypot(vx, vy)
+        r[0] = t_s
+        r[7] = math.atan2(vy, vx) if speed > self._veps else 0.0
+        r[11] = steer
+        r[45:49] = mu
+        if x is self._x_given:  # not the kernel's floats: the state columns as `_row` has them
+            r[1:7] = x[S.X:S.R + 1]
+            r[10] = x[S.PHI]
+            r[13:25] = x[S.OMEGA_FL:S.TB_RR + 1]
+        return tuple(r)
 
     def _row(self, t_s: float, x: Sequence[float], aux: Sequence[float], steer: float,
              mu: Sequence[float]) -> tuple[float, ...]:

@@ -191,7 +191,7 @@ PROJECT_PACKAGES = ("dbc", "plant", "ecu", "tools", "tests")
 # Importing these compiles every numba kernel of the project (dbc/runtime/jit.py: explicit
 # signatures, compiled at import) or loads it from the cache. tests/test_vcan_microvm.py
 # checks that no module defining a kernel is missed.
-KERNEL_MODULES = ("ecu.estimation.estimator",)
+KERNEL_MODULES = ("ecu.estimation.estimator", "plant.vehicle_kernel")
 # numba's cache for the guest. Its locators only use a directory they can write to (they probe
 # it with a temporary file), and the guest sees the project read-only, so the __pycache__
 # entries the host wrote are invisible there and every guest process would compile the kernels
