@@ -1,10 +1,18 @@
 """Cost of one 1 ms plant step (physics only): p50 and p99 over 100,000 steps.
 
 Run: python benchmarks/plant_step.py [--steps N] [--tyre pac2002|dugoff]
+                                     [--mode both|compiled|reference]
 Prints the figures and the machine (and its load: timings on a shared box are noisy).
 The inputs are a repeating double-lane-change-like steer at 80 km/h with a speed-holding
 torque, so every tyre works in its combined-slip range. Also prints, for the choice of the
 inner loop, the cost of four tyre evaluations through the scalar path and through numpy.
+
+Modes: `compiled` is the Vehicle as the rig runs it (the numba kernels of
+plant/vehicle_kernel.py), `reference` the Python code it must equal bit for bit
+(`Vehicle(..., compiled=False)`, the code before the kernels); `both` (default) runs the two
+interleaved in blocks of 4000 steps so that they share the same minutes of a drifting host.
+Besides the step it times, per step, `step_start_truth_row()` (the runner logs it every
+step) and `truth_row()` (the runner's extra truth evaluation, 1 in 5 steps).
 """
 
 from __future__ import annotations
@@ -35,38 +43,62 @@ def percentile(sorted_ns: list[int], q: float) -> float:
     return sorted_ns[min(len(sorted_ns) - 1, int(q * len(sorted_ns)))] / 1000.0
 
 
-def bench_step(steps: int, tyre: str) -> tuple[list[int], list[int]]:
-    """Per-step wall-clock and thread-CPU times [ns]. On a shared machine the wall clock
-    includes time the process was not scheduled; the thread CPU time is the step's cost."""
-    car = Vehicle(load_vehicle_params(), tyre)
-    car.reset(speed_mps=80 / 3.6)
+BLOCK = 4000  # steps of one input cycle, and of one block of the interleaved modes
+
+
+def cycle_inputs() -> list[tuple[float, tuple[float, ...]]]:
+    """A 4 s cycle of (steer, torques), prepared outside the timed loop."""
     dt = 1e-3
-    zero = (0.0, 0.0, 0.0, 0.0)
     inputs = []
-    for k in range(4000):  # a 4 s cycle of inputs, prepared outside the timed loop
+    for k in range(BLOCK):
         t = k * dt
         steer = math.radians(40) * math.sin(2 * math.pi * t / 2.0) if t < 2.0 else 0.0
         inputs.append((steer, (6.0 + 3.0 * math.sin(t),) * 4))
-    times: list[int] = []
-    cpu: list[int] = []
-    gc.collect()
-    gc.freeze()  # as the runtime does outside its loop
+    return inputs
+
+
+def bench_block(car: Vehicle, k0: int, inputs: list[tuple[float, tuple[float, ...]]],
+                out: dict[str, list[int]]) -> None:
+    """One input cycle from a reset; appends per-call times [ns] to `out`: wall clock and
+    thread CPU of the step, thread CPU of the two truth rows. On a shared machine the wall
+    clock includes time the process was not scheduled; the thread CPU time is the cost."""
+    dt = 1e-3
+    zero = (0.0, 0.0, 0.0, 0.0)
     clock = time.perf_counter_ns
     cpu_clock = time.thread_time_ns
-    for k in range(steps):
-        steer, torque = inputs[k % 4000]
-        if k % 4000 == 0:
-            car.reset(speed_mps=80 / 3.6, t_s=k * dt)
-        u = PlantInputs(k * dt, steer, torque, zero)
+    wall, cpu, start_row, now_row = out["wall"], out["cpu"], out["start_row"], out["truth_row"]
+    car.reset(speed_mps=80 / 3.6, t_s=k0 * dt)
+    for k in range(k0, k0 + BLOCK):
+        steer, torque = inputs[k % BLOCK]
+        u = PlantInputs(k * dt, steer, torque, zero)  # type: ignore[arg-type]
         c0 = cpu_clock()
         t0 = clock()
         car.step(u, dt)
         t1 = clock()
         c1 = cpu_clock()
-        times.append(t1 - t0)
+        car.step_start_truth_row()
+        c2 = cpu_clock()
+        car.truth_row()
+        c3 = cpu_clock()
+        wall.append(t1 - t0)
         cpu.append(c1 - c0)
+        start_row.append(c2 - c1)
+        now_row.append(c3 - c2)
+
+
+def bench_step(steps: int, tyre: str, modes: tuple[str, ...]) -> dict[str, dict[str, list[int]]]:
+    """Per-call times [ns] of each mode, the modes interleaved block by block."""
+    params = load_vehicle_params()
+    cars = {m: Vehicle(params, tyre, compiled=m == "compiled") for m in modes}
+    out = {m: {"wall": [], "cpu": [], "start_row": [], "truth_row": []} for m in modes}
+    inputs = cycle_inputs()
+    gc.collect()
+    gc.freeze()  # as the runtime does outside its loop
+    for k0 in range(0, steps, BLOCK):
+        for m in modes:
+            bench_block(cars[m], k0, inputs, out[m])
     gc.unfreeze()
-    return times, cpu
+    return out
 
 
 def bench_tyre(n: int = 20000) -> tuple[float, float]:
@@ -92,15 +124,23 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=100_000)
     ap.add_argument("--tyre", default="pac2002", choices=("pac2002", "dugoff"))
+    ap.add_argument("--mode", default="both", choices=("both", "compiled", "reference"))
     args = ap.parse_args()
+    modes = ("compiled", "reference") if args.mode == "both" else (args.mode,)
     print(f"machine: {machine()}")
     scalar, vector = bench_tyre()
     print(f"four PAC2002 evaluations: scalar path {scalar:.1f} us, numpy path {vector:.1f} us")
-    wall, cpu = (sorted(t) for t in bench_step(args.steps, args.tyre))
-    for name, t in (("wall clock", wall), ("thread CPU", cpu)):
-        print(f"plant step ({args.tyre}, {args.steps} steps of 1 ms), {name}: "
-              f"p50 {percentile(t, 0.5):.1f} us, p99 {percentile(t, 0.99):.1f} us, "
-              f"mean {statistics.fmean(t) / 1000:.1f} us, max {t[-1] / 1000:.1f} us")
+    steps = max(BLOCK, args.steps // BLOCK * BLOCK)
+    results = bench_step(steps, args.tyre, modes)
+    for mode in modes:
+        r = results[mode]
+        for name, key in (("step, wall clock", "wall"), ("step, thread CPU", "cpu"),
+                          ("step_start_truth_row, thread CPU", "start_row"),
+                          ("truth_row, thread CPU", "truth_row")):
+            t = sorted(r[key])
+            print(f"{mode} plant {name} ({args.tyre}, {steps} steps of 1 ms): "
+                  f"p50 {percentile(t, 0.5):.1f} us, p99 {percentile(t, 0.99):.1f} us, "
+                  f"mean {statistics.fmean(t) / 1000:.1f} us, max {t[-1] / 1000:.1f} us")
     print(f"machine after: {machine()}")
 
 

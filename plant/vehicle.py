@@ -385,15 +385,21 @@ class Vehicle:
         self._start: tuple[float, list[float], list[float], float,
                            Sequence[float], Sequence[float]] | None = None
         self._veps = params.wheel.slip_speed_eps
-        # The kernels' state: one work array (state, AB2 history, held inputs, truth rows;
-        # vehicle_kernel.W_*) and the constants packed once; views for the Python side.
-        self._w = np.zeros(vk.N_WORK)
+        # The kernels' state: one array with the work area (state, AB2 history, inputs,
+        # held inputs, truth rows; vehicle_kernel.W_*) and the constants packed once behind
+        # it (C_*); views of it for the Python side.
+        consts = np.zeros(vk.N_CONSTANTS)
         if compiled:
             try:
-                self._c = vk.pack_constants(self.model, self._step_k)
+                consts = vk.pack_constants(self.model, self._step_k)
             except TypeError as exc:
                 raise ConfigError(f"plant: {exc} (compiled tyres: pac2002, dugoff); use "
                                   "Vehicle(..., compiled=False) for this tyre") from exc
+        self._w = np.concatenate([np.zeros(vk.N_WORK), consts])
+        self._c = self._w[vk.N_WORK:]
+        # The brake requests and μ last written into the work array (vehicle_kernel.step).
+        self._tb_w: Sequence[float] | None = None
+        self._mu_w: tuple[float, float, float, float] = self._mu
         self._xv = self._w[vk.W_X:vk.W_X + N_STATES]
         self._xn = self._w[vk.W_XN:vk.W_XN + N_STATES]
         self._row_start = self._w[vk.W_ROW_START:vk.W_ROW_START + vk.N_ROW]
@@ -443,6 +449,10 @@ class Vehicle:
             w = self._w
             w[vk.W_HELD:vk.W_HELD + 8] = 0.0
             w[vk.W_HELD + 8:vk.W_HELD + 12] = self._mu
+            w[vk.W_U + 4:vk.W_U + 8] = 0.0
+            w[vk.W_U + 8:vk.W_U + 12] = self._mu
+            self._tb_w = None
+            self._mu_w = self._mu
             w[vk.W_STEER] = 0.0
             w[vk.W_DT_PREV] = 0.0
             w[vk.W_HAS_PREV] = 0.0
@@ -475,8 +485,26 @@ class Vehicle:
         mu = self._mu_under_wheels()
         x = self._x
         if self.compiled:
-            status = _kernel_step(self._w, self._c, steer, dt_s, tm[0], tm[1], tm[2], tm[3],
-                                  tb[0], tb[1], tb[2], tb[3], mu[0], mu[1], mu[2], mu[3])
+            w = self._w
+            # The brake requests and μ go into the work array only when they changed: the
+            # same object is the same bits (a tuple: a list could be changed in place).
+            if tb is not self._tb_w:
+                o = vk.W_U + 4
+                w[o] = tb[0]
+                w[o + 1] = tb[1]
+                w[o + 2] = tb[2]
+                w[o + 3] = tb[3]
+                self._tb_w = tb if type(tb) is tuple else None
+            last = self._mu_w
+            if (mu[0] is not last[0] or mu[1] is not last[1] or mu[2] is not last[2]
+                    or mu[3] is not last[3]):
+                o = vk.W_U + 8
+                w[o] = mu[0]
+                w[o + 1] = mu[1]
+                w[o + 2] = mu[2]
+                w[o + 3] = mu[3]
+                self._mu_w = mu
+            status = _kernel_step(w, steer, dt_s, tm[0], tm[1], tm[2], tm[3])
             if status:
                 self.wheel_lift_count += status & 7
                 if status & vk.STEP_REFUSED:
@@ -574,7 +602,7 @@ class Vehicle:
     def wheel_lifted(self) -> tuple[bool, bool, bool, bool]:
         """Which wheels have lost ground contact at the current state (Fz clipped to 0)."""
         if self.compiled:
-            _kernel_truth_now(self._w, self._c)
+            _kernel_truth_now(self._w)
             fz = self._row_now.tolist()[25:29]  # the fz_*_n columns
             return (fz[0] <= 0.0, fz[1] <= 0.0, fz[2] <= 0.0, fz[3] <= 0.0)
         aux = self._aux_now()
@@ -589,7 +617,7 @@ class Vehicle:
     def truth_row(self) -> tuple[float, ...]:
         """The current truth in `TRUTH_COLUMNS` order (costs one right-hand-side evaluation)."""
         if self.compiled:
-            _kernel_truth_now(self._w, self._c)
+            _kernel_truth_now(self._w)
             return self._finish_row(self._row_now, self.t_s, self._x, self._steer, self._mu)
         return self._row(self.t_s, self._x, self._aux_now(), self._steer, self._mu)
 

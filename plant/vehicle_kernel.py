@@ -17,10 +17,14 @@ checks and error messages, the brake delay line, the road friction under the whe
 the two row columns that need `math.hypot` / `math.atan2` (CPython has its own hypot, not
 libm's) — see `Vehicle` in plant/vehicle.py.
 
-Layout: a Vehicle owns one work array (`W_*` offsets: state, previous derivative, scratch,
-held inputs, the two truth rows) and one constants array (`C_*` offsets), both float64.
-All arrays must be C-contiguous float64: the signatures are explicit, so anything else
-raises TypeError instead of compiling a second specialisation.
+Layout: a Vehicle owns one float64 array: the work area (`W_*` offsets: state, previous
+derivative, scratch, inputs, held inputs, the two truth rows) and behind it, from N_WORK, the
+constants (`C_*` offsets, packed once). One array is one argument: numba's dispatch costs
+~0.15 µs per argument, more than the arithmetic of a wheel. The step takes the inputs that
+change every step (steering, dt, motor torques) as arguments; the brake requests and μ are
+written into the array by the Vehicle only when they change. All arrays must be C-contiguous
+float64: the signatures are explicit, so anything else raises TypeError instead of compiling
+a second specialisation.
 """
 
 from __future__ import annotations
@@ -502,31 +506,23 @@ def fill_row(c: FloatArray, x: FloatArray, aux: FloatArray, steer_wheel_rad: flo
     row[49] = power
 
 
-@jit.kernel("int64(float64[::1], float64[::1], float64, float64, float64, float64, float64, "
-            "float64, float64, float64, float64, float64, float64, float64, float64, float64)")
-def step(w: FloatArray, c: FloatArray, steer_wheel_rad: float, dt_s: float,
-         tm0: float, tm1: float, tm2: float, tm3: float, tb0: float, tb1: float, tb2: float,
-         tb3: float, mu0: float, mu1: float, mu2: float, mu3: float) -> int:
+@jit.kernel("int64(float64[::1], float64, float64, float64, float64, float64, float64)")
+def step(w: FloatArray, steer_wheel_rad: float, dt_s: float, tm0: float, tm1: float,
+         tm2: float, tm3: float) -> int:
     """`Vehicle.step` after its input checks, brake delay and road friction: one RHS
     evaluation, AB2, exact actuator lags, linearly implicit wheel speeds, stuck wheels.
+    The (delayed) brake requests and μ are in w[W_U + 4:W_U + 12] (the caller writes them).
 
     Returns the number of wheel-steps with lift (0-4), plus STEP_REFUSED if the new state
     would not be finite; then the state, history, held inputs and rows are untouched and
     the candidate state is in w[W_XN:W_XN + 26]. On success the step-start truth row is in
     w[W_ROW_START:...], and the new state in w[W_X:...]."""
+    c = w[N_WORK:]
     u = w[W_U:W_U + 12]
     u[0] = tm0
     u[1] = tm1
     u[2] = tm2
     u[3] = tm3
-    u[4] = tb0
-    u[5] = tb1
-    u[6] = tb2
-    u[7] = tb3
-    u[8] = mu0
-    u[9] = mu1
-    u[10] = mu2
-    u[11] = mu3
     x = w[W_X:W_X + N_STATES]
     f = w[W_F:W_F + N_STATES]
     xn = w[W_XN:W_XN + N_STATES]
@@ -591,10 +587,11 @@ def step(w: FloatArray, c: FloatArray, steer_wheel_rad: float, dt_s: float,
     return lifted
 
 
-@jit.kernel("void(float64[::1], float64[::1])")
-def truth_now(w: FloatArray, c: FloatArray) -> None:
+@jit.kernel("void(float64[::1])")
+def truth_now(w: FloatArray) -> None:
     """`Vehicle._aux_now` + `_row` at the current state with the held inputs: the truth row
     (without t_s and beta) into w[W_ROW_NOW:...], the aux into w[W_TAUX:...]."""
+    c = w[N_WORK:]
     held = w[W_HELD:W_HELD + 12]
     aux = w[W_TAUX:W_TAUX + N_AUX]
     x = w[W_X:W_X + N_STATES]
