@@ -13,6 +13,12 @@ plant/vehicle_kernel.py), `reference` the Python code it must equal bit for bit
 interleaved in blocks of 4000 steps so that they share the same minutes of a drifting host.
 Besides the step it times, per step, `step_start_truth_row()` (the runner logs it every
 step) and `truth_row()` (the runner's extra truth evaluation, 1 in 5 steps).
+
+`--in-loop S` instead times the same three calls inside an S-second lockstep DLC session
+(`ddev-hil run dlc --bus lockstep`, no report), where caches are cold from the rest of the
+loop: thread CPU per call and per simulated ms. It needs nothing new from `Vehicle`, so
+`PYTHONPATH=OLD_TREE python benchmarks/plant_step.py --in-loop S` (from outside the tree)
+times an older tree the same way.
 """
 
 from __future__ import annotations
@@ -120,12 +126,63 @@ def bench_tyre(n: int = 20000) -> tuple[float, float]:
     return scalar, vector
 
 
+def bench_in_loop(seconds: float) -> None:
+    """Thread CPU of Vehicle.step / step_start_truth_row / truth_row in a lockstep session."""
+    import tempfile
+    from pathlib import Path
+    from typing import Any
+
+    import plant.vehicle
+    from tools.session import RunOptions, run
+
+    cpu_clock = time.thread_time_ns
+    times: dict[str, list[int]] = {}
+
+    def timed(name: str) -> None:
+        orig = getattr(Vehicle, name)
+        out = times.setdefault(name, [])
+
+        def call(*a: Any, **k: Any) -> Any:
+            c0 = cpu_clock()
+            r = orig(*a, **k)
+            out.append(cpu_clock() - c0)
+            return r
+
+        setattr(Vehicle, name, call)
+
+    for name in ("step", "step_start_truth_row", "truth_row"):
+        timed(name)
+    with tempfile.TemporaryDirectory() as tmp:
+        opts = RunOptions(scenario="dlc", bus="lockstep", duration_s=seconds, dyc="off",
+                          allocation="even", out=Path(tmp) / "run", report=False)
+        run(opts, say=lambda line: None)
+    empty: list[int] = []  # the cost of the two clock reads, measured the same way
+    for _ in range(2000):
+        c0 = cpu_clock()
+        empty.append(cpu_clock() - c0)
+    print(f"tree: {Path(plant.vehicle.__file__).resolve().parents[1]}; timer cost p50 "
+          f"{percentile(sorted(empty), 0.5):.2f} us (not subtracted)")
+    ms = seconds * 1000.0
+    for name, t in times.items():
+        t.sort()
+        print(f"in-loop {name}: {len(t)} calls, thread CPU p50 {percentile(t, 0.5):.1f} us, "
+              f"p99 {percentile(t, 0.99):.1f} us, mean {statistics.fmean(t) / 1000:.1f} us; "
+              f"{sum(t) / 1000 / ms:.1f} us per simulated ms")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=100_000)
     ap.add_argument("--tyre", default="pac2002", choices=("pac2002", "dugoff"))
     ap.add_argument("--mode", default="both", choices=("both", "compiled", "reference"))
+    ap.add_argument("--in-loop", type=float, default=None, metavar="S",
+                    help="time the calls inside an S-second lockstep DLC session instead")
     args = ap.parse_args()
+    if args.in_loop is not None:
+        print(f"machine: {machine()}")
+        bench_in_loop(args.in_loop)
+        print(f"machine after: {machine()}")
+        return
     modes = ("compiled", "reference") if args.mode == "both" else (args.mode,)
     print(f"machine: {machine()}")
     scalar, vector = bench_tyre()
