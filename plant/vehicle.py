@@ -405,6 +405,8 @@ class Vehicle:
         self._row_start = self._w[vk.W_ROW_START:vk.W_ROW_START + vk.N_ROW]
         self._row_now = self._w[vk.W_ROW_NOW:vk.W_ROW_NOW + vk.N_ROW]
         self._x_given: list[float] | None = None
+        self._uniform_road: Road | None = None
+        self._uniform_mu = self._mu
         self.reset()
 
     @property
@@ -458,10 +460,14 @@ class Vehicle:
             w[vk.W_HAS_PREV] = 0.0
 
     def _mu_under_wheels(self) -> tuple[float, float, float, float]:
-        x = self._x
         road = self.road
+        if road is self._uniform_road:  # frozen: the same four values, one tuple
+            return self._uniform_mu
         if isinstance(road, UniformMu):
-            return (road.mu,) * 4
+            self._uniform_road = road
+            self._uniform_mu = (road.mu,) * 4
+            return self._uniform_mu
+        x = self._x
         c = math.cos(x[S.PSI])
         s = math.sin(x[S.PSI])
         xs = self.model.xs
@@ -496,8 +502,8 @@ class Vehicle:
                 w[o + 3] = tb[3]
                 self._tb_w = tb if type(tb) is tuple else None
             last = self._mu_w
-            if (mu[0] is not last[0] or mu[1] is not last[1] or mu[2] is not last[2]
-                    or mu[3] is not last[3]):
+            if mu is not last and (mu[0] is not last[0] or mu[1] is not last[1]
+                                   or mu[2] is not last[2] or mu[3] is not last[3]):
                 o = vk.W_U + 8
                 w[o] = mu[0]
                 w[o + 1] = mu[1]
