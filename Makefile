@@ -15,11 +15,12 @@ $(VENV)/.installed: pyproject.toml
 
 setup: $(VENV)/.installed
 
-# The numba kernels (dbc/runtime/jit.py) compile when first imported (~20 s of CPU in a fresh
-# checkout) and are cached beside their modules: do it here, once, rather than inside the
-# first session's ECU start or the first test that starts one (about 1 s when current).
+# The numba kernels (dbc/runtime/jit.py: the estimator's and the plant physics') compile when
+# first imported (~30 s of CPU in a fresh checkout) and are cached beside their modules: do
+# it here, once, rather than inside the first session's start or the first test that starts
+# one (about 1-1.5 s when current).
 kernels: setup
-	$(PY) -c "import ecu.estimation.estimator"
+	$(PY) -c "import ecu.estimation.estimator, plant.vehicle_kernel"
 
 demo: setup kernels
 	$(VENV)/bin/ddev-hil demo
