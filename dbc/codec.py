@@ -32,6 +32,7 @@ proven equal to cantools by tests/test_codec.py (hypothesis).
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, NoReturn
@@ -111,7 +112,7 @@ class _Layout:
 
     def _build(self) -> tuple[Callable[[Mapping[str, Value]], int | None],
                               Callable[[bytes | bytearray], dict[str, float]]]:
-        fns = _compile(self.info.name, self.sigs)
+        fns = _compile(self.info.name, self.sigs, self.length)
         self._pack_fast, self._unpack_fast = fns
         cfg = self.info.e2e
         if cfg is not None and cfg.length == self.length:
@@ -239,10 +240,33 @@ def _literal(x: float | int) -> str:
     return repr(x)
 
 
-def _pack_lines(sigs: tuple[_Sig, ...]) -> tuple[list[str], str]:
+def _raw_expr(i: int, s: _Sig) -> str:
+    """`round((v_i - offset) / scale)` as raw_values computes it; a zero offset is left
+    out: v - 0 is v for an int and for every float (-0.0 - 0 is -0.0), and round() makes
+    the sign of a zero irrelevant anyway, so the raw integer is the same."""
+    scaled = f"v{i}" if s.offset == 0 else f"(v{i} - {_literal(s.offset)})"
+    return f"round({scaled} / {_literal(s.scale)})"
+
+
+def _physical_expr(i: int, s: _Sig) -> str:
+    """`r_i * scale + offset` as the generic decoder computes it, without the operations
+    that cannot change the value or its type: `* 1` (int scale 1: r * 1 is r) and `+ 0`
+    (int offset 0 added to an int, or to r * scale with scale > 0, which is never -0.0)."""
+    scale, offset = s.scale, s.offset
+    expr = f"r{i}" if type(scale) is int and scale == 1 else f"r{i} * {_literal(scale)}"
+    if not (offset == 0 and type(offset) is int and (type(scale) is int or scale > 0)):
+        expr += f" + {_literal(offset)}"
+    return expr
+
+
+def _pack_lines(sigs: tuple[_Sig, ...], struct_checked: frozenset[int] = frozenset()
+                ) -> tuple[list[str], str]:
     """Body lines (8-space indent, inside `try:`) that read and check every value into
     raw integers r0, r1, ... (returning None for anything the checked path must handle),
-    and the expression of the packed integer."""
+    and the expression of the packed integer. Signals in `struct_checked` are whole
+    struct fields of exactly their width: struct.pack raises struct.error for a raw value
+    outside the field, i.e. outside [raw_lo, raw_hi], so their raw check is left to it
+    (the caller turns the error into None, as the check would)."""
     lines = []
     acc_terms = []
     for i, s in enumerate(sigs):
@@ -251,11 +275,64 @@ def _pack_lines(sigs: tuple[_Sig, ...]) -> tuple[list[str], str]:
         # Same test as raw_values (chained comparison; false for NaN, TypeError for text).
         lines.append(f"        if not ({_literal(s.lo)} <= v{i} <= {_literal(s.hi)}):")
         lines.append("            return None")
-        lines.append(f"        r{i} = round((v{i} - {_literal(s.offset)}) / {_literal(s.scale)})")
-        lines.append(f"        if not ({s.raw_lo} <= r{i} <= {s.raw_hi}):")
-        lines.append("            return None")
+        lines.append(f"        r{i} = {_raw_expr(i, s)}")
+        if i not in struct_checked:
+            lines.append(f"        if not ({s.raw_lo} <= r{i} <= {s.raw_hi}):")
+            lines.append("            return None")
         acc_terms.append(f"((r{i} & {s.mask}) << {s.shift})")
     return lines, " | ".join(acc_terms) if acc_terms else "0"
+
+
+#: struct code of a byte-aligned little-endian integer signal of (bits, signed).
+_WORD_CODES = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h",
+               (32, False): "I", (32, True): "i", (64, False): "Q", (64, True): "q"}
+
+
+def _struct_plan(sigs: tuple[_Sig, ...], length: int, e2e_bytes: int
+                 ) -> tuple[str, list[list[int]], list[tuple[int, int]]]:
+    """How the generated functions reach the signals through one `struct.Struct` of the
+    whole payload instead of one big int (shifts and masks on a 64..160-bit int cost more
+    than one C call that splits the bytes).
+
+    Returns (format, slots, where): `format` covers the payload ('<', one code per field,
+    'x' for bytes no field needs); `slots[k]` lists the signals held by field k (one for a
+    byte-aligned 8/16/32/64-bit signal, any number of sub-byte signals for a 'B' byte);
+    `where[i]` = (field, bit offset in it) of signal i, or (-1, 0) for a signal that
+    crosses a byte boundary unaligned (read from the int of the payload instead). The
+    first `e2e_bytes` bytes (CRC, counter) are always 'B' fields."""
+    word_at: dict[int, int] = {}  # byte index -> signal index of an aligned field
+    in_byte: dict[int, list[int]] = {b: [] for b in range(e2e_bytes)}
+    where_byte: dict[int, tuple[int, int]] = {}
+    for i, s in enumerate(sigs):
+        bits = s.mask.bit_length()
+        first, last = s.shift // 8, (s.shift + bits - 1) // 8
+        if s.shift % 8 == 0 and (bits, s.signed) in _WORD_CODES and first >= e2e_bytes:
+            word_at[first] = i
+        elif first == last:
+            in_byte.setdefault(first, []).append(i)
+            where_byte[i] = (first, s.shift % 8)
+    fmt = "<"
+    slots: list[list[int]] = []
+    where = [(-1, 0)] * len(sigs)
+    b = 0
+    while b < length:
+        if b in word_at:
+            i = word_at[b]
+            bits = sigs[i].mask.bit_length()
+            fmt += _WORD_CODES[bits, sigs[i].signed]
+            where[i] = (len(slots), 0)
+            slots.append([i])
+            b += bits // 8
+            continue
+        if b in in_byte:
+            fmt += "B"
+            for i in in_byte[b]:
+                where[i] = (len(slots), where_byte[i][1])
+            slots.append(list(in_byte[b]))
+        else:
+            fmt += "x"
+        b += 1
+    return fmt, slots, where
 
 
 def _compile_frame(name: str, sigs: tuple[_Sig, ...], cfg: E2EConfig
@@ -264,33 +341,73 @@ def _compile_frame(name: str, sigs: tuple[_Sig, ...], cfg: E2EConfig
     fast-path message, or None (the caller takes the checked path). The same bytes as
     `pack` + `protect`: the counter goes into the low nibble of byte 1 (and, NIBBLE mode,
     the DataID nibble into its high nibble), the CRC over bytes 1.. into byte 0, computed
-    from the integer's bytes with the lookups of `e2e.compute_crc` written out (no call).
+    from the packed bytes with the lookups of `e2e.compute_crc` written out (no call).
+    The bytes are packed by one `struct.Struct` (`_struct_plan`) when no signal crosses a
+    byte boundary unaligned, else through one int as `pack` does.
     tests/test_codec.py compares the two."""
     n = len(sigs)
-    body, acc = _pack_lines(sigs)
-    if cfg.mode == "NIBBLE":
-        keep = ~0xFFFF
-        fixed = ((cfg.data_id >> 8) & 0x0F) << 12
+    crc = crc_expr(cfg.length, 'b', str(cfg.crc_start))
+    fmt, slots, where = _struct_plan(sigs, cfg.length, 2)
+    if all(w[0] >= 0 for w in where):
+        whole = frozenset(members[0] for k, members in enumerate(slots)
+                          if k >= 2 and len(members) == 1 and where[members[0]][1] == 0)
+        body, _ = _pack_lines(sigs, whole)
+        # Bits 0..11 (CRC, counter; NIBBLE: 0..15) are the E2E layer's, as `keep` below.
+        args = []
+        for k, members in enumerate(slots):
+            terms = []
+            for i in members:
+                off = where[i][1]
+                s = sigs[i]
+                if i in whole:
+                    terms.append(f"r{i}")  # a whole field: struct checks and packs the raw
+                else:
+                    terms.append(f"((r{i} & {s.mask}) << {off})")
+            if k == 0:
+                args.append("0")  # the CRC, filled in after
+            elif k == 1:
+                app = f"(({' | '.join(terms)}) & 0xF0)" if terms else "0"
+                if cfg.mode == "NIBBLE":
+                    app = str(((cfg.data_id >> 8) & 0x0F) << 4)
+                args.append(f"{app} | counter")
+            else:
+                args.append(" | ".join(terms))
+        lines = ["def frame(values, counter):",
+                 f"    if len(values) != {n}:",
+                 "        return None",
+                 "    try:",
+                 *body,
+                 f"        b = _pack({', '.join(args)})",
+                 "    except (KeyError, TypeError, ValueError, OverflowError, _StructError):",
+                 "        return None",
+                 "    out = bytearray(b)",
+                 f"    out[0] = {crc}",
+                 "    return out"]
     else:
-        keep = ~0x0FFF  # byte 0 is the CRC, bits 8..11 the counter; bits 12..15 stay
-        fixed = 0
-    lines = ["def frame(values, counter):",
-             f"    if len(values) != {n}:",
-             "        return None",
-             "    try:",
-             *body,
-             f"        acc = ({acc}) & {keep} | {fixed} | (counter << 8)",
-             "    except (KeyError, TypeError, ValueError, OverflowError):",
-             "        return None",
-             f"    b = acc.to_bytes({cfg.length}, 'little')",
-             f"    return bytearray((acc | {crc_expr(cfg.length, 'b', str(cfg.crc_start))})"
-             f".to_bytes({cfg.length}, 'little'))"]
-    namespace: dict[str, Any] = {"round": round, "len": len, "T": CRC_TABLE}
+        body, acc = _pack_lines(sigs)
+        if cfg.mode == "NIBBLE":
+            keep = ~0xFFFF
+            fixed = ((cfg.data_id >> 8) & 0x0F) << 12
+        else:
+            keep = ~0x0FFF  # byte 0 is the CRC, bits 8..11 the counter; bits 12..15 stay
+            fixed = 0
+        lines = ["def frame(values, counter):",
+                 f"    if len(values) != {n}:",
+                 "        return None",
+                 "    try:",
+                 *body,
+                 f"        acc = ({acc}) & {keep} | {fixed} | (counter << 8)",
+                 "    except (KeyError, TypeError, ValueError, OverflowError):",
+                 "        return None",
+                 f"    b = acc.to_bytes({cfg.length}, 'little')",
+                 f"    return bytearray((acc | {crc}).to_bytes({cfg.length}, 'little'))"]
+    namespace: dict[str, Any] = {"round": round, "len": len, "T": CRC_TABLE,
+                                 "_pack": struct.Struct(fmt).pack, "_StructError": struct.error}
     exec(compile("\n".join(lines) + "\n", f"<codec frame {name}>", "exec"), namespace)
     return namespace["frame"]
 
 
-def _compile(name: str, sigs: tuple[_Sig, ...]
+def _compile(name: str, sigs: tuple[_Sig, ...], length: int
              ) -> tuple[Callable[[Mapping[str, Value]], int | None],
                         Callable[[bytes | bytearray], dict[str, float]]]:
     """Straight-line pack/unpack functions for one fast-path message (generated source,
@@ -308,16 +425,35 @@ def _compile(name: str, sigs: tuple[_Sig, ...]
             f"        return {acc}"]
     pack.append("    except (KeyError, TypeError, ValueError, OverflowError):")
     pack.append("        return None")
-    unpack = ["def unpack(data):", "    acc = int.from_bytes(data, 'little')"]
+    # Unpack: the fields of `_struct_plan` in one call (a byte-aligned 8..64-bit signal
+    # comes out of struct already sign-extended), sub-byte signals shifted out of their
+    # byte, and only signals that cross a byte boundary unaligned from the payload's int.
+    fmt, slots, where = _struct_plan(sigs, length, 0)  # unpack is given `length` bytes
+    unpack = ["def unpack(data):"]
+    if slots:
+        names = ", ".join(f"f{k}" for k in range(len(slots)))
+        unpack.append(f"    {names}, = _unpack(data)")
+    if any(w[0] < 0 for w in where):
+        unpack.append("    acc = int.from_bytes(data, 'little')")
     items = []
     for i, s in enumerate(sigs):
-        unpack.append(f"    r{i} = (acc >> {s.shift}) & {s.mask}")
+        k, off = where[i]
+        if k < 0:
+            unpack.append(f"    r{i} = (acc >> {s.shift}) & {s.mask}")
+        elif len(slots[k]) == 1 and off == 0 and s.mask.bit_length() % 8 == 0:
+            unpack.append(f"    r{i} = f{k}")  # a whole field, signed by struct
+            items.append(f"{s.name!r}: {_physical_expr(i, s)}")
+            continue
+        else:
+            unpack.append(f"    r{i} = (f{k} >> {off}) & {s.mask}" if off else
+                          f"    r{i} = f{k} & {s.mask}")
         if s.signed:
             unpack.append(f"    if r{i} > {s.raw_hi}:")
             unpack.append(f"        r{i} -= {s.mask + 1}")
-        items.append(f"{s.name!r}: r{i} * {_literal(s.scale)} + {_literal(s.offset)}")
+        items.append(f"{s.name!r}: {_physical_expr(i, s)}")
     unpack.append("    return {" + ", ".join(items) + "}")
-    namespace: dict[str, Any] = {"round": round, "len": len}
+    namespace: dict[str, Any] = {"round": round, "len": len,
+                                 "_unpack": struct.Struct(fmt).unpack}
     source = "\n".join(pack) + "\n\n" + "\n".join(unpack) + "\n"
     exec(compile(source, f"<codec {name}>", "exec"), namespace)
     return namespace["pack"], namespace["unpack"]
@@ -352,21 +488,26 @@ class Decoded:
         return self.e2e is None or self.e2e.usable
 
 
-_DECODED_SLOTS: tuple[Callable[[Decoded, Any], None], ...] = tuple(
-    Decoded.__dict__[f].__set__ for f in ("name", "frame_id", "values", "e2e"))
+class _DecodedFields:
+    """The slot layout of `Decoded` without the frozen `__setattr__`: a decoded frame is
+    built as one of these (plain slot stores) and then given its class. Frozen-dataclass
+    construction goes through `object.__setattr__` once per field, and that was a quarter
+    of a decode (4.5 k of 24 k instructions per frame, valgrind)."""
+
+    __slots__ = ("e2e", "frame_id", "name", "values")  # Decoded's fields (CPython sorts them)
 
 
 def _decoded(name: str, frame_id: int, values: dict[str, float],
              e2e: E2EStatus | None) -> Decoded:
-    """`Decoded(name, frame_id, values, e2e)` without the frozen dataclass's per-field
-    object.__setattr__ calls (one per received frame): the slot descriptors set the same
-    fields, and the instance is as immutable as any other afterwards."""
-    d: Decoded = _new_message(Decoded)
-    set_name, set_id, set_values, set_e2e = _DECODED_SLOTS
-    set_name(d, name)
-    set_id(d, frame_id)
-    set_values(d, values)
-    set_e2e(d, e2e)
+    """`Decoded(name, frame_id, values, e2e)`, built as in `Receiver.decode`; the instance
+    is a `Decoded` like any other (same type, slots, equality, frozen afterwards;
+    tests/test_codec.py)."""
+    d: Any = _new_message(_DecodedFields)
+    d.name = name
+    d.frame_id = frame_id
+    d.values = values
+    d.e2e = e2e
+    d.__class__ = Decoded
     return d
 
 
@@ -387,14 +528,28 @@ class Encoder:
         self._counters = {name: TxCounter() for name in allowed
                           if self._layouts[name].info.e2e is not None}
         self._allowed = frozenset(allowed)
+        # name -> (layout, counter or None) of the messages this encoder may send: one dict
+        # lookup per frame for what `_layouts`, `_allowed` and `_counters` each answer.
+        self._tx = {name: (self._layouts[name], self._counters.get(name)) for name in allowed}
 
     def encode(self, name: str, values: Mapping[str, Value], *,
                now_ns: int | None = None) -> can.Message:
         """Build the protected frame of message `name` (see the module docstring)."""
-        layout = self._layouts.get(name)
-        if layout is None or name not in self._allowed:
-            return self._refuse(name, layout)
-        data = layout.frame(values, self._counters.get(name))  # = encode_data (one call less)
+        entry = self._tx.get(name)
+        if entry is None:
+            return self._refuse(name, self._layouts.get(name))
+        layout, counter = entry
+        # = layout.frame(values, counter), its fast path inline (one call less per frame);
+        # anything else (first use, labels, bad values: None) goes through layout.frame.
+        fast = layout._frame_fast
+        data = None
+        if fast is not None and counter is not None:
+            c = counter.value
+            data = fast(values, c)
+            if data is not None:
+                counter.value = (c + 1) % COUNTER_MODULO
+        if data is None:
+            data = layout.frame(values, counter)
         info = layout.info
         # The attributes can.Message(timestamp=..., arbitration_id=..., is_extended_id=...,
         # is_fd=..., bitrate_switch=..., data=data) sets, without its argument handling
@@ -486,8 +641,20 @@ class Receiver:
         t = round(msg.timestamp * 1e9) if now_ns is None else now_ns
         st = self._rx.get(info.name)
         status = (st if st is not None else self.state(info.name)).check(data, t)
-        values = layout.unpack(data) if len(data) == layout.length else {}
-        return _decoded(info.name, info.frame_id, values, status)
+        if len(data) != layout.length:
+            values: dict[str, float] = {}
+        else:
+            # layout.unpack's memo of the last delivered payload, read in place (the
+            # common case on a simulated bus: the four inverters decode one frame).
+            last = layout._last
+            values = dict(last[1]) if data is last[0] else layout.unpack(data)
+        d: Any = _new_message(_DecodedFields)  # = _decoded(...), inline (once per frame)
+        d.name = info.name
+        d.frame_id = info.frame_id
+        d.values = values
+        d.e2e = status
+        d.__class__ = Decoded
+        return d
 
     def check_timeout(self, now_ns: int) -> dict[str, E2EStatus]:
         """TIMEOUT / NO_NEW_DATA / OK per supervised message at `now_ns` (see RxState)."""

@@ -216,6 +216,7 @@ class E2EStatus(enum.Enum):
         return self._usable  # type: ignore[attr-defined]
 
 
+_OK = E2EStatus.OK
 _USABLE = frozenset({E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.OK_SOME_LOST})
 for _status in E2EStatus:
     # Plain attribute for the per-frame test in RxState.check (no property call).
@@ -287,7 +288,29 @@ class RxState:
         self.start_ns = now_ns
 
     def check(self, data: bytes | bytearray, now_ns: int) -> E2EStatus:
-        """Check one received frame; update the reference counter only if it is accepted."""
+        """Check one received frame; update the reference counter only if it is accepted.
+
+        The frame of a running sequence (right length, good CRC, counter one ahead; BOTH
+        mode) is decided here with `_check`'s tests written out and the CRC memo of
+        `_received_crc` read in place (one call per frame instead of three); every other
+        frame goes through `_check`. Same statuses, counts and state either way
+        (tests/test_e2e.py compares the two on random frame sequences)."""
+        cfg = self.cfg
+        ref = self.ref
+        if ref is not None and len(data) == cfg.length and cfg.mode == "BOTH":
+            last = _last_crc
+            crc = (last[2] if data is last[0] and cfg is last[1]
+                   else _received_crc(cfg, data))
+            counter = data[1] & 0x0F
+            if data[0] == crc and counter == (ref + 1) % 15:  # 15 = COUNTER_MODULO
+                # _accept(counter), inline; delta 1 is OK whatever MaxDeltaCounter
+                self.ref = counter
+                self._cand = None
+                self._cand_run = 0
+                self.counts[_OK] += 1
+                self.last_ok_ns = now_ns
+                self._new_since_poll = True
+                return _OK
         status = self._check(data)
         self.counts[status] += 1
         if status._usable:  # type: ignore[attr-defined]

@@ -172,8 +172,12 @@ class TxQueue(enum.Enum):
 _Frame = tuple[int, int, can.Message, int, int]
 
 
+_new_message = object.__new__  # can.Message.__new__ is object's (no __new__ of its own)
+
+
 def _snapshot(msg: can.Message, channel: str) -> can.Message:
-    """A private copy taken at send(), with immutable data (the sender may reuse `msg`)."""
+    """A private copy taken at send(), with immutable data (the sender may reuse `msg`).
+    `LockstepNetwork._enqueue` has the same stores written out."""
     copy: can.Message = can.Message.__new__(can.Message)
     copy.timestamp = 0.0
     copy.arbitration_id = msg.arbitration_id
@@ -216,7 +220,8 @@ class LockstepBus(can.BusABC):
         self.tx_queue = tx_queue
         self.tx_queue_limit = tx_queue_limit
         self._rx: deque[can.Message] = deque()
-        self._txq: list[_Frame] | deque[_Frame] = [] if tx_queue is TxQueue.PRIORITY else deque()
+        self._priority = tx_queue is TxQueue.PRIORITY  # a heap, else a FIFO deque
+        self._txq: list[_Frame] | deque[_Frame] = [] if self._priority else deque()
         self.channel_info = f"lockstep {network.channel} node {name}"
         self._can_protocol = (
             can.CanProtocol.CAN_FD if network.data_bitrate is not None else can.CanProtocol.CAN_20
@@ -425,15 +430,27 @@ class LockstepNetwork:
                 f"lockstep network {self.channel}: frame_duration_ns gave {duration!r} for "
                 f"frame 0x{msg.arbitration_id:X} (must be an integer number of ns > 0)"
             )
-        snap = _snapshot(msg, self.channel)
+        # = _snapshot(msg, self.channel), inline (once per frame sent)
+        snap: can.Message = _new_message(can.Message)
+        snap.timestamp = 0.0
+        snap.arbitration_id = can_id = msg.arbitration_id
+        snap.is_extended_id = extended = msg.is_extended_id
+        snap.is_remote_frame = remote = msg.is_remote_frame
+        snap.is_error_frame = msg.is_error_frame
+        snap.channel = self.channel
+        snap.dlc = msg.dlc
+        snap.data = bytes(msg.data)  # type: ignore[assignment]  # immutable on purpose
+        snap.is_fd = msg.is_fd
+        snap.is_rx = True
+        snap.bitrate_switch = msg.bitrate_switch
+        snap.error_state_indicator = msg.error_state_indicator
         # arbitration_key inlined for the common case (standard ID, not remote).
-        key = (msg.arbitration_id << 21 if not (msg.is_extended_id or msg.is_remote_frame)
-               else arbitration_key(msg))
+        key = can_id << 21 if not (extended or remote) else arbitration_key(msg)
         frame: _Frame = (key, self._seq, snap, self._now, duration)
         self._seq += 1
         self._queued += 1
-        if isinstance(txq, list):
-            heapq.heappush(txq, frame)
+        if bus._priority:
+            heapq.heappush(txq, frame)  # type: ignore[arg-type]
         else:
             txq.append(frame)
 
@@ -443,6 +460,7 @@ class LockstepNetwork:
         if t_ns < self._now:
             raise ValueError(f"lockstep network cannot go back from {self._now} ns to {t_ns} ns")
         buses = self._buses
+        per_id = self._per_id
         while True:
             tx = self._tx
             if tx is not None:
@@ -451,7 +469,24 @@ class LockstepNetwork:
                     break
                 self._tx = None
                 self._now = self._idle_since = end
-                self._deliver(tx[0], tx[1], end)
+                # = self._deliver(tx[0], tx[1], end), inline (once per frame)
+                frame, sender = tx[0], tx[1]
+                msg = frame[2]
+                msg.timestamp = end / _NS_PER_S
+                for bus in buses:
+                    if bus is sender:
+                        if bus.receive_own_messages:
+                            bus._rx.append(_own_copy(msg, self.channel))
+                    elif bus._filters is None or bus._matches_filters(msg):
+                        bus._rx.append(msg)
+                for listener in self._listeners:
+                    listener(msg)
+                self._frames += 1
+                entry = per_id.get(frame[0])
+                if entry is None:
+                    entry = per_id[frame[0]] = [0, DurationStats(self._response_ring), msg]
+                entry[0] += 1
+                entry[1].record(end - frame[3])
                 continue
             if not self._queued:
                 break
@@ -476,35 +511,23 @@ class LockstepNetwork:
             if start > t_ns:
                 break
             txq = winner._txq
-            if isinstance(txq, list):
-                heapq.heappop(txq)
+            if winner._priority:
+                heapq.heappop(txq)  # type: ignore[arg-type]
             else:
-                txq.popleft()
+                txq.popleft()  # type: ignore[union-attr]
             self._queued -= 1
             end = start + best[4]
             self._tx = (best, winner, start, end)
-            self._account_busy(start, end)
+            # = self._account_busy(start, end), its common case inline: inside one window
+            index = (start - self._start_ns) // self._window_ns
+            if end <= self._start_ns + (index + 1) * self._window_ns:
+                self._busy_ns += end - start
+                window_busy = self._window_busy
+                window_busy[index] = window_busy.get(index, 0) + end - start
+            else:
+                self._account_busy(start, end)
         self._now = t_ns
         self._close_windows(t_ns)
-
-    def _deliver(self, frame: _Frame, sender: LockstepBus, end_ns: int) -> None:
-        msg = frame[2]
-        msg.timestamp = end_ns / _NS_PER_S
-        for bus in self._buses:
-            if bus is sender:
-                if bus.receive_own_messages:
-                    bus._rx.append(_own_copy(msg, self.channel))
-            elif bus._filters is None or bus._matches_filters(msg):
-                bus._rx.append(msg)
-        for listener in self._listeners:
-            listener(msg)
-        self._frames += 1
-        # Keyed by the arbitration key: one int per (ID, format, remote) without a tuple.
-        entry = self._per_id.get(frame[0])
-        if entry is None:
-            entry = self._per_id[frame[0]] = [0, DurationStats(self._response_ring), msg]
-        entry[0] += 1
-        entry[1].record(end_ns - frame[3])
 
     # -- load accounting --------------------------------------------------------------------
 

@@ -61,6 +61,24 @@ def test_empty_and_zero_samples() -> None:
     assert summary["x_p99_us"] == 0.0 and summary["x_max_us"] == 0.0
 
 
+def test_histogram_bins_with_repeated_samples_match_the_bin_rule() -> None:
+    """`record` reuses the bin of the previous sample when the value repeats (lockstep
+    response times do); oracle: `_bin_of` per sample, counted independently."""
+    from dbc.runtime.stats import _N_BINS, _bin_of
+
+    rng = np.random.default_rng(7)
+    base = [*rng.integers(0, 5_000_000, 300).tolist(), 0, 1, 2, 3, 2**40, 2**63 - 1]
+    samples = [int(base[i]) for i in rng.integers(0, len(base), 5000)]
+    samples += [samples[-1]] * 50 + [1, 1, 2, 2, 0, 2]  # runs, and a repeat after <= 1
+    stats = DurationStats(ring_size=64)
+    expected = [0] * _N_BINS
+    for v in samples:
+        stats.record(v)
+        expected[_bin_of(v)] += 1
+    assert stats._hist == expected
+    assert stats.count == len(samples) and stats.window() == samples[-64:]
+
+
 def test_virtual_clock_sleep_means_advance() -> None:
     clock = VirtualClock(start_ns=5)
     assert isinstance(clock, Clock)

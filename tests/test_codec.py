@@ -380,3 +380,87 @@ def test_fused_frame_stays_strict_and_keeps_the_counter() -> None:
     with pytest.raises(DbcError, match="signal TrqReq_FL"):
         lay.frame(dict(base, TrqReq_FL=math.inf), tx)
     assert tx.value == 7
+
+
+# --- struct-packed layouts (aligned 8/32-bit fields, signed nibbles, offsets, NIBBLE) -------
+
+STRUCT = load(Path(__file__).parent / "data" / "dbc_struct_layouts.dbc")
+
+
+@SETTINGS
+@given(message_values(STRUCT), st.integers(0, 14), st.data())
+def test_struct_layouts_encode_like_cantools_and_the_int_path(
+        mv: tuple[MessageInfo, dict[str, float]], counter: int, data: st.DataObject) -> None:
+    """The generated frame function packs through one struct.Struct where the layout
+    allows it (`_struct_plan`); oracles: cantools' bytes, and the int packer + `protect`
+    for ints, bools and numpy scalars too."""
+    import numpy as np
+
+    from dbc.codec import _Layout
+    from dbc.e2e import TxCounter, protect
+
+    info, values = mv
+    if info.name == "Wide":
+        return  # its DBC range exceeds the field: test_struct_field_range_is_still_checked
+    odd: dict[str, Any] = {}
+    for k, v in values.items():
+        kind = data.draw(st.sampled_from(("float", "numpy", "int")))
+        odd[k] = (np.float64(v) if kind == "numpy"
+                  else int(v) if kind == "int" and float(v).is_integer() else v)
+    lay = _Layout(info)
+    expected = lay.pack(odd)
+    if info.e2e is None:
+        full: dict[str, Any] = dict(values)
+    else:
+        protect(info.e2e, expected, counter)
+        got = lay.frame(odd, TxCounter(counter))
+        assert lay._frame_fast is not None
+        assert type(got) is bytearray and got == expected
+        full = dict(values, **{CRC_SIGNAL: expected[0], COUNTER_SIGNAL: counter})
+        if info.e2e.mode == "NIBBLE":  # cantools has no signal for the DataID nibble
+            assert expected[1] >> 4 == (info.e2e.data_id >> 8) & 0x0F
+            expected[1] &= 0x0F
+    assert bytes(expected) == info.ct.encode(full, strict=True)
+
+
+@SETTINGS
+@given(st.data())
+def test_struct_layouts_decode_like_cantools(data: st.DataObject) -> None:
+    import can
+
+    info = data.draw(st.sampled_from(STRUCT.messages))
+    payload = data.draw(st.binary(min_size=info.length, max_size=info.length))
+    msg = can.Message(arbitration_id=info.frame_id, is_extended_id=False, data=payload)
+    ours = Receiver(STRUCT).decode(msg, 0).values
+    ref = info.ct.decode(payload, decode_choices=False)
+    assert ours == {k: v for k, v in ref.items() if k not in (CRC_SIGNAL, COUNTER_SIGNAL)}
+    assert [type(ours[k]) for k in ours] == [type(ref[k]) for k in ours]
+
+
+def test_struct_field_range_is_still_checked() -> None:
+    """A DBC range wider than the field: struct's own range check stands in for the raw
+    check, and the checked path raises the codec's one-line error (no wrap)."""
+    enc = Encoder(STRUCT)
+    assert enc.encode_data("Wide", {"Big": 65535})[2:] == b"\xff\xff"
+    with pytest.raises(DbcError, match=r"message Wide: signal Big: value 65536 does not fit "
+                                       r"16 bits \(raw 65536\)"):
+        enc.encode_data("Wide", {"Big": 65536})
+    assert enc.encode_data("Wide", {"Big": 1})[1] & 0x0F == 1  # the refusal kept counter 1
+
+
+def test_physical_expression_keeps_what_changes_a_value_or_type() -> None:
+    """`_physical_expr` leaves out `* 1` and `+ 0` only where they cannot change the
+    result: for a negative scale r * s + 0 turns -0.0 into 0.0, a float offset 0.0 makes
+    an int a float. Oracle: the generic expression r * scale + offset, bit for bit."""
+    import struct
+
+    from dbc.codec import _physical_expr, _Sig
+
+    for scale, offset in ((1, 0), (0.01, 0), (-0.5, 0), (1, 0.0), (2, 1), (1.0, 0)):
+        sig = _Sig("S", 0, 255, True, scale, offset, -100.0, 100.0, -128, 127, {}, False)
+        expr = _physical_expr(0, sig)
+        for r in (-3, 0, 1, 127):
+            got = eval(expr, {"r0": r})
+            ref = r * scale + offset
+            assert type(got) is type(ref), (scale, offset, r)
+            assert struct.pack("<d", got) == struct.pack("<d", ref), (scale, offset, r)

@@ -200,3 +200,56 @@ def test_stale_counter_detected(history: int, age: int) -> None:
     assert status.usable is aliased
     if age % 15 == 0:
         assert status is E2EStatus.REPEATED
+
+
+class _ReferenceRx(RxState):
+    """RxState.check as it was before the in-place fast path: every frame through
+    `_check` (the oracle for the fast path)."""
+
+    __slots__ = ()
+
+    def check(self, data: bytes | bytearray, now_ns: int) -> E2EStatus:
+        status = self._check(data)
+        self.counts[status] += 1
+        if status.usable:
+            self.last_ok_ns = now_ns
+            self._new_since_poll = True
+        return status
+
+
+_STATE = ("ref", "last_ok_ns", "_cand", "_cand_run", "_new_since_poll", "counts", "counts_lost")
+
+
+@settings(max_examples=150, deadline=None)
+@given(mode=st.sampled_from(("BOTH", "NIBBLE")), max_delta=st.integers(1, 14),
+       steps=st.lists(st.tuples(st.sampled_from(("next", "repeat", "skip", "jump", "corrupt",
+                                                 "short", "bytes", "poll")),
+                                st.integers(0, 14)), max_size=60))
+def test_check_fast_path_equals_the_general_check(mode: str, max_delta: int,
+                                                 steps: list[tuple[str, int]]) -> None:
+    """Same statuses, counters and state as the general `_check` path, for running
+    sequences, repeats, gaps, sender restarts (resync), corrupted and short frames, in
+    both DataID modes, with bytes and bytearray payloads (the CRC memo keys on bytes)."""
+    cfg = E2EConfig(data_id=0x0ABC, length=8, mode=mode, max_delta_counter=max_delta)
+    fast, ref = RxState(cfg, sync_frames=2), _ReferenceRx(cfg, sync_frames=2)
+    counter = 0
+    for t, (kind, arg) in enumerate(steps):
+        if kind == "poll":
+            assert fast.check_timeout(t) is ref.check_timeout(t)
+            continue
+        if kind == "next":
+            counter = (counter + 1) % COUNTER_MODULO
+        elif kind == "skip":
+            counter = (counter + 1 + arg % 3) % COUNTER_MODULO
+        elif kind == "jump":
+            counter = arg
+        d = bytearray(8)
+        d[2] = t & 0xFF
+        protect(cfg, d, counter)
+        if kind == "corrupt":
+            d[1 + arg % 7] ^= 0x40
+        frame: bytes | bytearray = d[:5] if kind == "short" else d
+        if kind == "bytes":
+            frame = bytes(d)
+        assert fast.check(frame, t) is ref.check(frame, t)
+        assert [getattr(fast, a) for a in _STATE] == [getattr(ref, a) for a in _STATE]

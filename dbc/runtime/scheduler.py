@@ -53,6 +53,7 @@ __all__ = ["LATE_WAKEUP", "SELF", "CyclicScheduler", "OverrunPolicy", "Task"]
 
 SELF = "self"
 LATE_WAKEUP = "late_wakeup"
+_perf_counter_ns = time.perf_counter_ns  # module global: one lookup, not time + attribute
 
 
 class OverrunPolicy(enum.Enum):
@@ -75,6 +76,9 @@ class Task:
     fn: Callable[[int], object]
     offset_ns: int = 0
     priority: int | None = None
+
+
+_SKIP = OverrunPolicy.SKIP  # plain global (no enum class attribute lookup per call)
 
 
 class _TaskState:
@@ -201,8 +205,9 @@ class CyclicScheduler:
         # execution timed by perf_counter_ns. No history: a zero-width execution can never
         # be the cause of a miss.
         ran = 0
-        perf_ns = time.perf_counter_ns
-        skip = self.policy is OverrunPolicy.SKIP
+        perf_ns = _perf_counter_ns
+        skip = self.policy is _SKIP
+        next_min: int | None = None  # min of the new next releases, kept here (no list)
         for state in self._states:
             release = state.next_release_ns
             period = state.period_ns
@@ -222,7 +227,10 @@ class CyclicScheduler:
                 if now_ns > release:  # CATCH_UP served it after its deadline
                     self._charge(state, release, 1)
             state.next_release_ns = release
-        self._next_min = min([s.next_release_ns for s in self._states])
+            if next_min is None or release < next_min:
+                next_min = release
+        assert next_min is not None  # there is at least one task
+        self._next_min = next_min
         return ran
 
     # -- core -------------------------------------------------------------------------------

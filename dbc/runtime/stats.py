@@ -22,6 +22,9 @@ import math
 BINS_PER_OCTAVE = 32
 # 64 octaves cover every non-negative int64 nanosecond value; bin 0 holds samples <= 1 ns.
 _N_BINS = 1 + 64 * BINS_PER_OCTAVE
+_ceil = math.ceil  # module globals: one lookup each in `record`, not math + attribute
+_log2 = math.log2
+assert BINS_PER_OCTAVE == 32  # written as a literal in `record`
 
 
 def _bin_of(value_ns: int) -> int:
@@ -45,7 +48,8 @@ def nearest_rank(sorted_values: list[int], q: float) -> int:
 class DurationStats:
     """Statistics of non-negative integer durations in nanoseconds, in bounded memory."""
 
-    __slots__ = ("_hist", "_pos", "_ring", "_ring_size", "count", "max_ns", "min_ns", "sum_ns")
+    __slots__ = ("_hist", "_last_bin", "_last_ns", "_pos", "_ring", "_ring_size", "count",
+                 "max_ns", "min_ns", "sum_ns")
 
     def __init__(self, ring_size: int = 4096) -> None:
         if ring_size < 1:
@@ -54,6 +58,8 @@ class DurationStats:
         self._ring = [0] * ring_size
         self._ring_size = ring_size
         self._pos = 0
+        self._last_ns = 1  # (value, bin) of the last sample binned by log2; 1 is never looked up
+        self._last_bin = 0
         self.count = 0
         self.sum_ns = 0
         self.min_ns = 0
@@ -73,12 +79,19 @@ class DurationStats:
         self.sum_ns += value_ns
         # Bin i >= 1 holds values in (2**((i-1)/B), 2**(i/B)]; ceil puts exact powers of two
         # in the lower bin, so the reported upper edge is never below the sample. Inlined:
-        # this runs for every task instance and every frame.
+        # this runs for every task instance and every frame. The bin of the previous sample
+        # is kept: a lockstep bus's response times repeat exactly (same frame, same queue),
+        # and a dict-free equality test is far cheaper than log2 and ceil.
         if value_ns <= 1:
             self._hist[0] += 1
+        elif value_ns == self._last_ns:
+            self._hist[self._last_bin] += 1
         else:
-            index = math.ceil(math.log2(value_ns) * BINS_PER_OCTAVE)
-            self._hist[index if index < _N_BINS else _N_BINS - 1] += 1
+            index = _ceil(_log2(value_ns) * 32)  # 32 = BINS_PER_OCTAVE
+            index = index if index < _N_BINS else _N_BINS - 1
+            self._hist[index] += 1
+            self._last_ns = value_ns
+            self._last_bin = index
         pos = self._pos
         self._ring[pos] = value_ns
         pos += 1
