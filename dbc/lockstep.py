@@ -469,7 +469,7 @@ class LockstepNetwork:
                     break
                 self._tx = None
                 self._now = self._idle_since = end
-                # = self._deliver(tx[0], tx[1], end), inline (once per frame)
+                # deliver to every other bus (filters as the kernel would) and the listeners
                 frame, sender = tx[0], tx[1]
                 msg = frame[2]
                 msg.timestamp = end / _NS_PER_S
